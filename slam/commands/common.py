@@ -1,0 +1,34 @@
+"""Options shared by several commands, and the rich console helpers (CLI only)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+DataRootOption = typer.Option(
+    None, "--data-root", envvar="SLAM_DATA", help="Folder holding the datasets (default: $SLAM_DATA or ./data)."
+)
+
+
+def console(quiet: bool = False):
+    from rich.console import Console
+
+    return Console(quiet=quiet, stderr=False)
+
+
+def metrics_table(title: str, rows: list[tuple[str, object]]):
+    from rich.table import Table
+
+    t = Table(title=title, show_header=True, header_style="bold")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for k, v in rows:
+        if isinstance(v, float):
+            v = f"{v:.4f}"
+        t.add_row(k, str(v))
+    return t
+
+
+OptionalPath = Optional[Path]

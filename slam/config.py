@@ -1,0 +1,144 @@
+"""Typed configuration: one dataclass section per component, YAML overrides, saved with results.
+
+Usage::
+
+    cfg = SlamConfig()                       # defaults
+    cfg = load_config("my.yaml")             # defaults overridden by the YAML file
+    cfg = apply_overrides(cfg, {"place_recognition": {"ds": 10}})
+    save_config(cfg, out / "config.yaml")    # the effective config, next to the results
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from slam.errors import ConfigError
+from slam.fileio import atomic_write_text
+
+
+@dataclass
+class OdometryConfig:
+    source: str = "stereo"
+    params: dict[str, Any] = field(default_factory=dict)  # passed to frontend.create_source
+
+
+@dataclass
+class DescriptorConfig:
+    name: str = "patchnorm"  # patchnorm | onnx:PATH | torchvision:NAME
+    params: dict[str, Any] = field(default_factory=dict)
+    cache: bool = True
+
+
+@dataclass
+class PlaceRecognitionConfig:
+    method: str = "deepseqslam"  # deepseqslam | seqslam | delta | single
+    ds: int = 10
+    positions: str = "odometry"  # gt | gps:SIGMA | odometry | none; never gt by default
+    params: dict[str, Any] = field(default_factory=dict)
+    min_score: float = 0.0  # matches below this confidence are not used as constraints
+
+
+@dataclass
+class TrainingConfig:
+    epochs: int = 30
+    lr: float = 1e-3
+    batch_size: int = 64
+    seed: int = 0
+    device: str = "cpu"
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class BackendConfig:
+    kernel: str = "cauchy"
+    kernel_param: float = 1.0
+    place_position_sigma_m: float = 5.0
+    gps_sigma_m: float = 3.0
+    use_gps: bool = False  # in localization sessions: fuse the query's GPS (off: place recognition only)
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class OutputConfig:
+    root: str = "results"
+    plots: bool = True
+    report: bool = True
+
+
+@dataclass
+class SlamConfig:
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    descriptor: DescriptorConfig = field(default_factory=DescriptorConfig)
+    place_recognition: PlaceRecognitionConfig = field(default_factory=PlaceRecognitionConfig)
+    training: TrainingConfig = field(default_factory=TrainingConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "config") -> Any:
+    """Return a copy of the dataclass ``cfg`` with ``overrides`` merged in; unknown keys are errors."""
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {type(overrides).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown key {key!r}; known: {', '.join(fields)}")
+        current = getattr(cfg, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = apply_overrides(current, value, f"{where}.{key}")
+        elif isinstance(current, dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}.{key}: expected a mapping")
+            changes[key] = {**current, **value}
+        else:
+            changes[key] = _coerce(value, current, f"{where}.{key}")
+    return dataclasses.replace(cfg, **changes)
+
+
+def _coerce(value: Any, current: Any, where: str) -> Any:
+    if current is None or value is None:
+        return value
+    t = type(current)
+    if t is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if t in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if t is int and float(value) != int(value):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return t(value)
+    if t is str and not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    return value
+
+
+def load_config(path: Path | str | None, base: SlamConfig | None = None) -> SlamConfig:
+    import yaml
+
+    cfg = base or SlamConfig()
+    if path is None:
+        return cfg
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    return apply_overrides(cfg, data, where=str(path))
+
+
+def save_config(cfg: Any, path: Path | str) -> Path:
+    import yaml
+
+    return atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
