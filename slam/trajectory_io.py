@@ -5,6 +5,7 @@ Every parse error names the file, the 1-based line and what was expected.
 
 from __future__ import annotations
 
+import logging
 from enum import Enum
 from pathlib import Path
 
@@ -13,6 +14,8 @@ import numpy as np
 from slam.errors import FileFormatError, TrajectoryError
 from slam.fileio import atomic_write_text
 from slam.geometry import Trajectory, from_quat, to_quat
+
+log = logging.getLogger(__name__)
 
 
 class TrajectoryFormat(str, Enum):
@@ -49,15 +52,25 @@ def _floats(path: Path, n: int, line: str, count: int, what: str, sep: str | Non
 
 
 def _check(path: Path, traj: Trajectory) -> Trajectory:
+    """Timestamps must not go backwards. Exact duplicates (seen in real TUM mocap logs) keep the
+    first pose, with a warning."""
     if len(traj) == 0:
         raise FileFormatError(path, "at least one pose, the file has none")
     d = np.diff(traj.timestamps)
-    bad = np.nonzero(d <= 0)[0]
+    bad = np.nonzero(d < 0)[0]
     if len(bad):
+        k = int(bad[0])
         raise FileFormatError(
-            path, f"strictly increasing timestamps; pose {bad[0] + 2} has t={traj.timestamps[bad[0] + 1]!r} "
-            f"after t={traj.timestamps[bad[0]]!r}"
+            path,
+            f"non-decreasing timestamps; pose {k + 2} has t={float(traj.timestamps[k + 1]):.6f} "
+            f"after t={float(traj.timestamps[k]):.6f}",
         )
+    dup = np.nonzero(d == 0)[0]
+    if len(dup):
+        log.warning("%s: %d duplicate timestamps, keeping the first pose of each", path, len(dup))
+        keep = np.ones(len(traj), bool)
+        keep[dup + 1] = False
+        traj = traj.subset(keep)
     return traj
 
 

@@ -48,12 +48,12 @@ def register(app: typer.Typer) -> None:
             metrics_table(
                 f"{est.name} vs {gt.name} (align {m.align})",
                 [
-                    ("ATE RMSE [m]", m.ate_rmse_m),
-                    ("ATE mean [m]", m.ate_mean_m),
-                    ("ATE median [m]", m.ate_median_m),
-                    ("ATE max [m]", m.ate_max_m),
-                    ("RPE trans RMSE [m]", m.rpe_trans_rmse_m),
-                    ("RPE rot RMSE [deg]", m.rpe_rot_rmse_deg),
+                    ("ATE RMSE (m)", m.ate_rmse_m),
+                    ("ATE mean (m)", m.ate_mean_m),
+                    ("ATE median (m)", m.ate_median_m),
+                    ("ATE max (m)", m.ate_max_m),
+                    ("RPE trans RMSE (m)", m.rpe_trans_rmse_m),
+                    ("RPE rot RMSE (deg)", m.rpe_rot_rmse_deg),
                     ("pairs", m.pairs),
                     ("scale", m.scale),
                 ],

@@ -1,0 +1,55 @@
+"""The house keeps its shape: the wings never import slam or each other; the CLI imports light."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+WINGS = ("frontend", "loop_closure", "backend")
+HEAVY = ("torch", "gtsam", "cv2", "open3d", "pycolmap", "kiss_icp", "onnxruntime", "sklearn", "evo")
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+@pytest.mark.parametrize("wing", WINGS)
+def test_wing_imports_neither_slam_nor_other_wings(wing):
+    forbidden = {"slam", *WINGS} - {wing}
+    files = sorted((REPO / wing).rglob("*.py"))
+    assert files, f"{wing}/ has no modules"
+    bad = {str(f.relative_to(REPO)): sorted(_imports(f) & forbidden) for f in files}
+    bad = {k: v for k, v in bad.items() if v}
+    assert not bad, f"wing {wing} imports forbidden packages: {bad}"
+
+
+def test_the_checker_catches_a_violation(tmp_path):
+    f = tmp_path / "x.py"
+    f.write_text("import numpy\nfrom slam.geometry import inverse\ndef f():\n    import backend.graph\n")
+    assert {"slam", "backend"} <= _imports(f)
+
+
+def test_cli_import_loads_no_heavy_library():
+    code = (
+        "import sys, slam.cli; "
+        f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "", f"`slam --help` would import: {out.stdout.strip()}"
+
+
+@pytest.mark.parametrize("wing", WINGS)
+def test_wing_package_imports_light(wing):
+    code = f"import sys, {wing}; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "", f"import {wing} pulls in: {out.stdout.strip()}"
