@@ -28,7 +28,8 @@ class Frame:
 
     images: sensor name (``left``, ``right``, ``rgb``, ``depth``) -> array; depth is float32 metres.
     points: (N, 3) float64 cloud in the sensor (left camera unless said otherwise) frame.
-    gt_pose: (4, 4) ground-truth T_world_body, when known.
+    gt_pose: (4, 4) ground-truth pose of the reference (left) camera, T_world_leftcam, when known
+      (``rig.T_body_left`` relates it to the vehicle body).
     """
 
     index: int
