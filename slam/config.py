@@ -54,7 +54,7 @@ class TrainingConfig:
 @dataclass
 class BackendConfig:
     kernel: str = "cauchy"
-    kernel_param: float = 1.0
+    kernel_param: float = 3.0  # Cauchy c on whitened residuals: a true 6-DOF residual has norm ~2.4
     place_position_sigma_m: float = 5.0
     gps_sigma_m: float = 3.0
     use_gps: bool = False  # in localization sessions: fuse the query's GPS (off: place recognition only)
