@@ -1,0 +1,127 @@
+"""Delta Descriptors (Garg, Harwood, Milford, RA-L/IROS 2020): how a descriptor changes over time.
+
+The delta descriptor of frame t is the mean descriptor over the newest L/2 frames minus the mean
+over the L/2 frames before them (the paper's smoothed difference, computed causally so that it
+can run online: the window ends at t). Frames whose delta is all zero use the raw descriptor, as
+the authors' code does. Matching is by cosine distance; optionally the distances are summed along
+the diagonal over ``ds`` frames (sequence score, velocity 1).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from loop_closure.base import PlaceMatch, QueryWindow
+from loop_closure.matching import (
+    DEFAULT_BLOCK_ROWS,
+    PCAProjection,
+    TopKMatches,
+    collect_full,
+    collect_topk,
+    diagonal_sums,
+    l2_normalize,
+    row_blocks,
+)
+from loop_closure.single import _as_2d
+
+log = logging.getLogger(__name__)
+
+
+def delta_descriptors(descriptors: np.ndarray, window: int) -> np.ndarray:
+    """Causal delta descriptors of a traversal.
+
+    descriptors: (N, D), in traversal order; window: L >= 2 frames (L/2 newest minus L/2 before).
+    Returns (N, D) float32. The first frames repeat frame 0 backwards in time (no data before).
+    """
+    x = _as_2d(descriptors, "descriptors").astype(np.float64)
+    if window < 2:
+        raise ValueError(f"delta window must be >= 2 frames, got {window}")
+    h = window // 2
+    n = len(x)
+    # Running sums (float64) so each half-window mean is O(1) per frame.
+    padded = np.concatenate([np.repeat(x[:1], 2 * h, axis=0), x])
+    c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(padded, axis=0)])
+    t = np.arange(n) + 2 * h  # index of frame t in padded
+    newest = (c[t + 1] - c[t + 1 - h]) / h
+    older = (c[t + 1 - h] - c[t + 1 - 2 * h]) / h
+    d = newest - older
+    zero = ~np.any(np.abs(d) > 1e-12, axis=1)
+    d[zero] = x[zero]
+    return d.astype(np.float32)
+
+
+class DeltaDescriptors:
+    """Delta Descriptors place recognizer (positions are ignored).
+
+    ds: sequence length; window: delta window L (default ds, at least 2); sequential: also sum the
+    cosine distances over ds frames along the diagonal. Scores: cosine similarity (or minus the
+    mean cosine distance along the sequence when sequential), higher is better. pca: reduce the
+    descriptors to this many principal axes of the reference first (faster matching).
+    """
+
+    name = "delta"
+
+    def __init__(
+        self, ds: int = 10, window: int | None = None, sequential: bool = False, block_rows: int = DEFAULT_BLOCK_ROWS,
+        pca: int | None = None,
+    ) -> None:
+        if ds < 1:
+            raise ValueError(f"ds must be >= 1, got {ds}")
+        self.ds = int(ds)
+        self.window = max(2, int(window if window is not None else ds))
+        self.sequential = bool(sequential)
+        self.block_rows = int(block_rows)
+        self.pca = pca
+        self._proj: PCAProjection | None = None
+        self._ref: np.ndarray | None = None
+
+    def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
+        """descriptors: (N, D) reference traversal, in order."""
+        d = _as_2d(descriptors, "reference descriptors")
+        # The delta is linear in the descriptor, so projecting first gives the projected delta.
+        self._proj = PCAProjection.fit(d, self.pca) if self.pca else None
+        self._ref = l2_normalize(delta_descriptors(self._project(d), self.window))
+
+    def _project(self, d: np.ndarray) -> np.ndarray:
+        return d if self._proj is None else self._proj.apply(d)
+
+    def _blocks(self, descriptors: np.ndarray):
+        ref = self._require_fit()
+        q = _as_2d(descriptors, "query descriptors")
+        if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
+            q = self._project(q)
+        q = l2_normalize(delta_descriptors(q, self.window))
+        if q.shape[1] != ref.shape[1]:
+            raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
+        offsets = np.arange(self.ds)[None, :]
+        for a, b in row_blocks(len(q), self.block_rows):
+            if not self.sequential or self.ds == 1:
+                yield a, q[a:b] @ ref.T
+                continue
+            lo = max(0, a - self.ds + 1)
+            cost = 1.0 - q[lo:b] @ ref.T  # cosine distance
+            sums, terms = diagonal_sums(cost, lo, (a, b), self.ds, offsets)
+            # Trajectories running off the reference start score worst, not -inf.
+            s = -(sums / terms[:, None].astype(np.float32))
+            s[~np.isfinite(s)] = -2.0 * self.ds
+            yield a, s
+
+    def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """(M, D) query traversal -> scores (M, N) float32."""
+        return collect_full(self._blocks(descriptors), len(descriptors), len(self._require_fit()))
+
+    def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
+        """(M, D) query traversal -> top-k reference frames per query, streamed in blocks."""
+        return collect_topk(self._blocks(descriptors), len(descriptors), k)
+
+    def query(self, window: QueryWindow) -> PlaceMatch:
+        """The window's own frames form the delta (frames before the window are not seen)."""
+        top = self.match_topk(window.descriptors, k=1)
+        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
+
+    def _require_fit(self) -> np.ndarray:
+        if self._ref is None:
+            raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
+        return self._ref

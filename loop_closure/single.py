@@ -1,0 +1,82 @@
+"""Single-frame retrieval: cosine similarity of one query descriptor to every reference one."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from loop_closure.base import PlaceMatch, QueryWindow
+from loop_closure.matching import (
+    DEFAULT_BLOCK_ROWS,
+    PCAProjection,
+    TopKMatches,
+    collect_full,
+    collect_topk,
+    l2_normalize,
+    streamed_blocks,
+)
+
+log = logging.getLogger(__name__)
+
+
+class SingleFrame:
+    """Nearest reference frame by cosine similarity (the ds = 1 baseline; positions are ignored).
+
+    Scores are cosine similarities in [-1, 1]; the confidence of a match is its similarity.
+    pca: reduce descriptors to this many principal axes of the reference first (faster).
+    """
+
+    name = "single"
+
+    def __init__(self, ds: int = 1, block_rows: int = DEFAULT_BLOCK_ROWS, pca: int | None = None) -> None:
+        self.ds = 1  # a single frame, whatever the caller's sequence length
+        self.block_rows = int(block_rows)
+        self.pca = pca
+        self._proj: PCAProjection | None = None
+        self._ref: np.ndarray | None = None
+
+    def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
+        """descriptors: (N, D) reference descriptors."""
+        d = _as_2d(descriptors, "reference descriptors")
+        self._proj = PCAProjection.fit(d, self.pca) if self.pca else None
+        self._ref = l2_normalize(self._project(d))
+
+    def _project(self, d: np.ndarray) -> np.ndarray:
+        return d if self._proj is None else self._proj.apply(d)
+
+    def _blocks(self, descriptors: np.ndarray):
+        ref = self._require_fit()
+        q = _as_2d(descriptors, "query descriptors")
+        if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
+            q = self._project(q)
+        q = l2_normalize(q)
+        if q.shape[1] != ref.shape[1]:
+            raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
+        return streamed_blocks(len(q), self.block_rows, lambda a, b: q[a:b] @ ref.T)
+
+    def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """(M, D) -> cosine similarities (M, N) float32."""
+        return collect_full(self._blocks(descriptors), len(descriptors), len(self._require_fit()))
+
+    def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
+        """(M, D) -> the k most similar reference frames of each query, streamed in blocks."""
+        return collect_topk(self._blocks(descriptors), len(descriptors), k)
+
+    def query(self, window: QueryWindow) -> PlaceMatch:
+        top = self.match_topk(window.descriptors[-1:], k=1)
+        return PlaceMatch(window.query_idx, int(top.idx[0, 0]), float(top.confidence[0]))
+
+    def _require_fit(self) -> np.ndarray:
+        if self._ref is None:
+            raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
+        return self._ref
+
+
+def _as_2d(x: np.ndarray, what: str) -> np.ndarray:
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[0] == 0:
+        raise ValueError(f"{what} must be a non-empty (N, D) array; got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{what} contain NaN or inf")
+    return x

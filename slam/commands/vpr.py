@@ -1,0 +1,79 @@
+"""`slam vpr --reference SEQ --query SEQ --method M --ds N`: place recognition + PR metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from slam.commands.common import DataRootOption, console, metrics_table
+
+
+def _params(items: list[str], flag: str) -> dict:
+    """``key=value`` strings -> dict; values parsed as YAML scalars (numbers, true/false, lists)."""
+    import yaml
+
+    from slam.errors import ConfigError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("vpr")
+    def vpr(
+        reference: str = typer.Option(..., "--reference", "-r", help="Reference sequence (name, LOADER:PATH, folder:DIR)."),
+        query: str = typer.Option(..., "--query", "-q", help="Query sequence."),
+        method: str = typer.Option("seqslam", "--method", "-m", help="deepseqslam | seqslam | delta | single."),
+        ds: int = typer.Option(10, "--ds", help="Sequence length (frames)."),
+        descriptor: str = typer.Option("patchnorm", "--descriptor", "-d", help="patchnorm | onnx:PATH | torchvision:NAME."),
+        descriptor_param: List[str] = typer.Option([], "--descriptor-param", help="Descriptor parameter KEY=VALUE (repeatable)."),
+        positions: str = typer.Option("none", "--positions", help="gt | gps:SIGMA | odometry | none (used by deepseqslam)."),
+        param: List[str] = typer.Option([], "--param", "-p", help="Recognizer parameter KEY=VALUE (repeatable)."),
+        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Output folder (default: results/<query>/vpr-...)."),
+        data_root: Optional[Path] = DataRootOption,
+        tolerance: Optional[int] = typer.Option(None, "--tolerance", help="Correct within this many frames (default ds + 10)."),
+        max_distance: Optional[float] = typer.Option(None, "--max-distance", help="Instead: correct within this many metres."),
+        frames: Optional[int] = typer.Option(None, "--frames", help="Use only the first N frames of each traversal."),
+        cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", envvar="SLAM_CACHE", help="Descriptor cache root."),
+        no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write cached descriptors."),
+        no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the simulated GPS / odometry noise."),
+        quiet: bool = typer.Option(False, "--quiet"),
+    ) -> None:
+        """Match QUERY against REFERENCE; writes metrics.json, matches.csv, pr_curve.png, score_matrix.png."""
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+        from slam.vpr_run import VprOptions, run_vpr
+
+        opts = VprOptions(
+            reference=reference, query=query, method=method, ds=ds, descriptor=descriptor,
+            descriptor_params=_params(descriptor_param, "--descriptor-param"), positions=positions,
+            params=_params(param, "--param"), output=None if output is None else str(output),
+            data_root=None if data_root is None else str(data_root),
+            cache_dir="" if no_cache else (None if cache_dir is None else str(cache_dir)),
+            tolerance=tolerance, max_distance_m=max_distance, frames=frames, plots=not no_plots, seed=seed,
+        )
+        c = console(quiet)
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=c,
+                      transient=True, disable=quiet) as bar:
+            tasks: dict[str, int] = {}
+
+            def progress(stage: str, done: int, total: int) -> None:
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(stage, total=total)
+                bar.update(tasks[stage], completed=done)
+
+            res = run_vpr(opts, progress)
+        m = res.metrics
+        rows = [(k, m[k]) for k in ("auc", "average_precision", "recall_at_1", "recall_at_5", "recall_at_10",
+                                    "precision_at_100_recall", "tolerance_frames", "frames", "match_seconds",
+                                    "train_seconds")]
+        c.print(metrics_table(f"{m['method']} ds={m['ds']} {m['descriptor']} positions={m['positions']}", rows))
+        c.print(f"results: {res.output}")

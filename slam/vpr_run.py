@@ -1,0 +1,246 @@
+"""`slam vpr`: place recognition of a query traversal against a reference, with metrics.
+
+Steps: open both sequences, compute (or read cached) descriptors, build the position input,
+fit the recognizer on the reference, match the query (top-k, streamed), decide correctness from
+the ground truth, write ``metrics.json``, ``matches.csv``, ``pr_curve.png``, ``score_matrix.png``
+and the effective ``vpr_config.yaml``.
+
+Ground truth: frame-aligned datasets of equal length (``frame_aligned`` attribute, e.g. Nordland)
+use true reference index = query index; otherwise both need positions (gt poses or GPS) and the
+true reference index is the query's nearest reference position. A match is correct within
+``tolerance`` frames of it (default ds + 10, the paper's), or within ``max_distance_m`` metres.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from slam.errors import ConfigError, DatasetError, EvaluationError
+
+log = logging.getLogger(__name__)
+
+METHODS = ("deepseqslam", "seqslam", "delta", "single")
+SCORE_MATRIX_MAX_CELLS = 25_000_000  # above this the PNG shows the matches only (no (M, N) matrix)
+
+
+@dataclass
+class VprOptions:
+    """Everything a `slam vpr` run depends on (saved next to the results)."""
+
+    reference: str
+    query: str
+    method: str = "seqslam"
+    ds: int = 10
+    descriptor: str = "patchnorm"
+    descriptor_params: dict[str, Any] = field(default_factory=dict)
+    positions: str = "none"
+    params: dict[str, Any] = field(default_factory=dict)  # recognizer keywords
+    output: str | None = None
+    data_root: str | None = None
+    cache_dir: str | None = None  # None: $SLAM_CACHE or ~/.cache/deepseqslam; "" disables the cache
+    tolerance: int | None = None  # frames; None: ds + 10
+    max_distance_m: float | None = None  # if set, correct = within this distance (needs positions)
+    frames: int | None = None  # use only the first N frames of each traversal
+    k: int = 10
+    plots: bool = True
+    seed: int = 0
+
+
+@dataclass
+class VprResult:
+    """metrics: what metrics.json holds; output: the folder; idx/scores: (M, k) top-k matches;
+    confidence: (M,); gt_idx: (M,) true reference index (-1 unknown); correct: (M, k) bool."""
+
+    metrics: dict[str, Any]
+    output: Path
+    idx: np.ndarray
+    confidence: np.ndarray
+    gt_idx: np.ndarray
+    correct: np.ndarray
+
+
+def default_cache_dir() -> Path:
+    env = os.environ.get("SLAM_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "deepseqslam"
+
+
+def build_recognizer(method: str, ds: int, position_frame: str | None, params: dict[str, Any]):
+    """A PlaceRecognizer by name. ``position_frame``: how DeepSeqSLAM uses positions."""
+    if method == "seqslam":
+        from loop_closure.seqslam import SeqSLAM
+
+        return SeqSLAM(ds=ds, **params)
+    if method == "delta":
+        from loop_closure.delta import DeltaDescriptors
+
+        return DeltaDescriptors(ds=ds, **params)
+    if method == "single":
+        from loop_closure.single import SingleFrame
+
+        return SingleFrame(**params)
+    if method == "deepseqslam":
+        try:
+            from loop_closure.deepseqslam import DeepSeqSLAM
+        except ImportError as exc:
+            raise ConfigError(f"--method deepseqslam: loop_closure.deepseqslam is not available ({exc})") from None
+        return DeepSeqSLAM(ds=ds, **{"position_frame": position_frame, **params})
+    raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+
+
+def _image(frame) -> np.ndarray:
+    for name in ("rgb", "left"):
+        if name in frame.images:
+            return frame.images[name]
+    if frame.images:
+        return next(iter(frame.images.values()))
+    raise DatasetError(f"frame {frame.index} carries no image")
+
+
+def _dataset_key(spec: str, root: str | None) -> str:
+    from slam.datasets.registry import resolve_spec
+
+    r = resolve_spec(spec, root)
+    return f"{r.loader.name}:{r.path.resolve() if r.path is not None else spec}"
+
+
+def traversal_descriptors(dataset, spec: str, opts: VprOptions, n: int, progress: Callable | None = None) -> np.ndarray:
+    """(n, D) descriptors of the first n frames, through the on-disk cache."""
+    from loop_closure.descriptors import compute_descriptors, create_descriptor
+
+    try:
+        desc = create_descriptor(opts.descriptor, **opts.descriptor_params)
+    except (ValueError, ImportError, FileNotFoundError) as exc:
+        raise ConfigError(f"--descriptor {opts.descriptor}: {exc}") from None
+    cache = None if opts.cache_dir == "" else Path(opts.cache_dir) if opts.cache_dir else default_cache_dir() / "descriptors"
+    return compute_descriptors(desc, lambda i: _image(dataset[i]), n, cache, _dataset_key(spec, opts.data_root),
+                               progress=progress)
+
+
+def ground_truth(ref, query, n_ref: int, n_query: int, opts: VprOptions) -> tuple[np.ndarray, str, np.ndarray | None, np.ndarray | None]:
+    """True reference index per query frame (M,), how it was found, and the xy used (or None)."""
+    from slam.evaluation.place import gt_index_from_positions
+    from slam.positions import dataset_xy
+
+    aligned = getattr(ref, "frame_aligned", False) and getattr(query, "frame_aligned", False)
+    if aligned and len(ref) == len(query):
+        xy = (None, None)
+        if opts.max_distance_m is not None:
+            xy = (dataset_xy(ref)[:n_ref], dataset_xy(query)[:n_query])
+        gt = np.arange(n_query, dtype=np.int64)
+        gt[gt >= n_ref] = -1
+        return gt, "frame-aligned (true reference index = query index)", xy[0], xy[1]
+    try:
+        rxy, qxy = dataset_xy(ref)[:n_ref], dataset_xy(query)[:n_query]
+    except DatasetError as exc:
+        raise EvaluationError(f"no ground truth to evaluate {opts.query} against {opts.reference}: the datasets "
+                              f"are not frame-aligned and have no positions ({exc})") from None
+    return gt_index_from_positions(qxy, rxy), "nearest reference ground-truth position", rxy, qxy
+
+
+def _positions(mode: str, dataset, n: int, seed: int):
+    from slam.positions import make_positions
+
+    p = make_positions(mode, dataset, seed=seed)
+    return p if p.positions is None else type(p)(p.mode, p.positions[:n], p.frame, p.sigma)
+
+
+def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None = None) -> VprResult:
+    """Run one place-recognition experiment; see the module docstring. progress(stage, done, total)."""
+    from slam.datasets.registry import open_sequence
+    from slam.evaluation.place import correct_by_distance, correct_by_frames, place_metrics, tolerance_frames
+    from slam.fileio import atomic_write_json, atomic_write_text
+
+    if opts.method not in METHODS:
+        raise ConfigError(f"unknown method {opts.method!r}; choose from {', '.join(METHODS)}")
+    if opts.ds < 1:
+        raise ConfigError(f"--ds must be >= 1, got {opts.ds}")
+    ref = open_sequence(opts.reference, opts.data_root)
+    query = open_sequence(opts.query, opts.data_root)
+    n_ref = len(ref) if opts.frames is None else min(len(ref), opts.frames)
+    n_q = len(query) if opts.frames is None else min(len(query), opts.frames)
+    if n_ref < 2 or n_q < 1:
+        raise DatasetError(f"too few frames: reference {n_ref}, query {n_q}")
+    ds = 1 if opts.method == "single" else opts.ds
+    tol = tolerance_frames(ds) if opts.tolerance is None else int(opts.tolerance)
+    gt_idx, gt_how, rxy, qxy = ground_truth(ref, query, n_ref, n_q, opts)
+
+    def prog(stage):
+        return None if progress is None else (lambda done, total: progress(stage, done, total))
+
+    d_ref = traversal_descriptors(ref, opts.reference, opts, n_ref, prog("reference descriptors"))
+    d_q = traversal_descriptors(query, opts.query, opts, n_q, prog("query descriptors"))
+    p_ref = _positions(opts.positions, ref, n_ref, opts.seed)
+    p_q = _positions(opts.positions, query, n_q, opts.seed + 1)
+    try:
+        rec = build_recognizer(opts.method, ds, p_ref.frame, dict(opts.params))
+    except TypeError as exc:
+        raise ConfigError(f"--param for {opts.method}: {exc}") from None
+    if p_ref.positions is not None and opts.method != "deepseqslam":
+        log.info("%s ignores the position input (%s)", opts.method, p_ref.label)
+    t0 = time.perf_counter()
+    rec.fit(d_ref, p_ref.positions)
+    train_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    top = rec.match_topk(d_q, p_q.positions, k=opts.k)
+    match_s = time.perf_counter() - t0
+    if opts.max_distance_m is not None:
+        if rxy is None or qxy is None:
+            raise EvaluationError("--max-distance needs positions in both traversals")
+        correct = correct_by_distance(top.idx, qxy, rxy, opts.max_distance_m)
+    else:
+        correct = correct_by_frames(top.idx, gt_idx, tol)
+    m = place_metrics(correct, top.confidence, tol)
+    metrics = {
+        **m.to_json(),
+        "match_seconds": match_s, "train_seconds": train_s, "method": opts.method, "ds": ds,
+        "descriptor": opts.descriptor, "positions": p_ref.label, "reference": opts.reference, "query": opts.query,
+        "reference_frames": n_ref, "ground_truth": gt_how, "max_distance_m": opts.max_distance_m,
+        "auc_convention": "recall = correct accepted / all queries",
+        "average_precision_convention": "sklearn average_precision_score over top-1 matches",
+    }
+    out = Path(opts.output) if opts.output else Path("results") / _slug(opts.query) / (
+        f"vpr-{opts.method}-ds{ds}-{datetime.now():%Y%m%d-%H%M%S}")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "metrics.json", metrics)
+    atomic_write_text(out / "matches.csv", _matches_csv(top.idx[:, 0], top.confidence, correct[:, 0]))
+    import yaml
+
+    atomic_write_text(out / "vpr_config.yaml", yaml.safe_dump(asdict(opts), sort_keys=False))
+    if opts.plots:
+        from slam.evaluation.place import pr_curve
+        from slam.evaluation.place_plots import plot_pr_curve, plot_score_matrix
+
+        curve = pr_curve(top.confidence, correct[:, 0])
+        title = f"{opts.method} ds={ds} {opts.descriptor} positions={p_ref.label}"
+        plot_pr_curve(out / "pr_curve.png", curve, f"{title}: AUC {m.auc:.3f}")
+        scores = None
+        if n_q * n_ref <= SCORE_MATRIX_MAX_CELLS:
+            scores = rec.match(d_q, p_q.positions)
+        plot_score_matrix(out / "score_matrix.png", scores, top.idx[:, 0], correct[:, 0], gt_idx, n_ref, title)
+    log.info("vpr %s: auc %.3f recall@1 %.3f -> %s", opts.method, m.auc, m.recall_at_1, out)
+    return VprResult(metrics, out, top.idx, top.confidence, gt_idx, correct)
+
+
+def _matches_csv(ref_idx: np.ndarray, score: np.ndarray, correct: np.ndarray) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["query", "reference", "score", "correct"])
+    for i, (j, s, c) in enumerate(zip(ref_idx, score, correct)):
+        w.writerow([i, int(j), f"{float(s):.6g}", int(bool(c))])
+    return buf.getvalue()
+
+
+def _slug(s: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", s).strip("_") or "sequence"

@@ -1,0 +1,68 @@
+"""`slam vpr` end to end on the first Nordland frames, and its ground-truth rules."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from conftest import SHARED_DATA, shared_path  # noqa: E402
+
+from slam.errors import ConfigError, EvaluationError  # noqa: E402
+from slam.vpr_run import VprOptions, run_vpr  # noqa: E402
+
+
+def _opts(tmp_path, **kw):
+    shared_path("nordland", "summer")
+    base = dict(reference="nordland-summer", query="nordland-winter", data_root=str(SHARED_DATA),
+                cache_dir=str(tmp_path / "cache"), frames=150, output=str(tmp_path / "out"))
+    return VprOptions(**{**base, **kw})
+
+
+def test_vpr_seqslam_writes_metrics_matches_and_plots(tmp_path):
+    res = run_vpr(_opts(tmp_path, method="seqslam", ds=10))
+    out = Path(res.output)
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("auc", "recall_at_1", "precision_at_100_recall", "tolerance_frames", "match_seconds",
+                "train_seconds", "method", "ds", "descriptor", "positions", "average_precision",
+                "recall_at_5", "recall_at_10", "frames"):
+        assert key in m
+    assert m["method"] == "seqslam" and m["ds"] == 10 and m["tolerance_frames"] == 20 and m["frames"] == 150
+    assert m["positions"] == "none" and m["descriptor"] == "patchnorm"
+    assert 0.0 <= m["auc"] <= m["recall_at_1"] <= m["recall_at_5"] <= m["recall_at_10"] <= 1.0
+    assert m["recall_at_1"] > 0.5  # summer -> winter with 10-frame sequences on this stretch
+    rows = list(csv.DictReader((out / "matches.csv").open()))
+    assert list(rows[0]) == ["query", "reference", "score", "correct"] and len(rows) == 150
+    # Frame-aligned ground truth: correct <=> |reference - query| <= ds + 10.
+    for r in rows:
+        assert int(r["correct"]) == int(abs(int(r["reference"]) - int(r["query"])) <= 20)
+    assert (out / "pr_curve.png").stat().st_size > 1000 and (out / "score_matrix.png").stat().st_size > 1000
+    # The cache now holds both traversals: a second run reads them.
+    assert len(list((tmp_path / "cache").rglob("descriptors.npy"))) == 2
+
+
+def test_vpr_single_and_delta_and_tolerance(tmp_path):
+    single = run_vpr(_opts(tmp_path, method="single", ds=5, output=str(tmp_path / "s"), plots=False))
+    assert single.metrics["ds"] == 1 and single.metrics["tolerance_frames"] == 11
+    delta = run_vpr(_opts(tmp_path, method="delta", ds=4, tolerance=0, output=str(tmp_path / "d"), plots=False))
+    assert delta.metrics["tolerance_frames"] == 0
+    np.testing.assert_array_equal(delta.correct[:, 0], delta.idx[:, 0] == np.arange(150))
+
+
+def test_vpr_bad_method_and_missing_ground_truth(tmp_path, rng):
+    with pytest.raises(ConfigError, match="unknown method"):
+        run_vpr(_opts(tmp_path, method="netvlad"))
+    import cv2
+
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in range(6):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), rng.integers(0, 255, (32, 64), dtype=np.uint8))
+    with pytest.raises(EvaluationError, match="no ground truth"):
+        run_vpr(VprOptions(reference=f"folder:{folder}", query=f"folder:{folder}", method="single",
+                           cache_dir="", output=str(tmp_path / "o")))
