@@ -122,3 +122,14 @@ class OdometrySource(Protocol):
 def information_from_sigmas(rot_sigma_rad: float, trans_sigma_m: float) -> np.ndarray:
     """A diagonal 6x6 information matrix in (rx, ry, rz, tx, ty, tz) order."""
     return np.diag([1.0 / rot_sigma_rad**2] * 3 + [1.0 / trans_sigma_m**2] * 3)
+
+
+@runtime_checkable
+class OfflineOdometrySource(OdometrySource, Protocol):
+    """A source that needs the whole sequence (e.g. SfM). ``step`` buffers the frame and returns a
+    not-ok placeholder; ``finish()`` then returns the final OdometryStep of every buffered frame,
+    in order. Consumers (slam.odometry_run) check ``offline`` and use finish()'s steps instead."""
+
+    offline: bool
+
+    def finish(self) -> list[OdometryStep]: ...

@@ -49,10 +49,22 @@ class TrajectoryEvaluation:
     ate_errors: np.ndarray  # (pairs,) translation error per matched pose, metres
 
 
+def _orthonormalize(poses: np.ndarray) -> np.ndarray:
+    """Project rotations onto SO(3) (SVD). Real ground truth (7-Scenes) stores slightly
+    non-orthonormal matrices, which evo's Lie-algebra checks reject."""
+    U, _, Vt = np.linalg.svd(poses[:, :3, :3])
+    R = U @ Vt
+    flip = np.linalg.det(R) < 0
+    U[flip, :, -1] *= -1
+    out = poses.copy()
+    out[:, :3, :3] = U @ Vt
+    return out
+
+
 def _to_evo(traj: Trajectory):
     from evo.core.trajectory import PoseTrajectory3D
 
-    return PoseTrajectory3D(poses_se3=list(traj.poses), timestamps=traj.timestamps.copy())
+    return PoseTrajectory3D(poses_se3=list(_orthonormalize(traj.poses)), timestamps=traj.timestamps.copy())
 
 
 def match(est: Trajectory, gt: Trajectory, max_diff: float = 0.01, by_index: bool = False) -> tuple[Trajectory, Trajectory]:

@@ -1,0 +1,117 @@
+"""RGB-D VO, KISS-ICP on depth clouds and monocular VO on real data (7-Scenes, KITTI snippet)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from frontend.lidar import depth_to_cloud
+from frontend.registry import create_source
+from frontend_data import KITTI, SEVEN, ate, chain, kitti_frames, kitti_rig, need, seven_frames, seven_rig
+
+
+@pytest.fixture(scope="module")
+def seven():
+    need(SEVEN)
+    return seven_frames(SEVEN, limit=60)
+
+
+def test_rgbd_60_frames(seven):
+    frames, gt = seven
+    src = create_source("rgbd", seven_rig())
+    steps = [src.step(t, im) for t, im in frames]
+    assert all(s.ok for s in steps)
+    assert ate(chain(steps), gt) < 0.1
+    assert all(np.all(np.linalg.eigvalsh(s.information) > 0) for s in steps[1:])
+
+
+def test_rgbd_black_frames(seven):
+    frames, _ = seven
+    black = {"rgb": np.zeros_like(frames[0][1]["rgb"]), "depth": np.zeros_like(frames[0][1]["depth"])}
+    seq = frames[:10] + [(frames[9][0] + 0.001 * (k + 1), black) for k in range(5)] + frames[10:25]
+    src = create_source("rgbd", seven_rig())
+    steps = [src.step(t, im) for t, im in seq]
+    assert all(s.ok for s in steps[:10]) and not any(s.ok for s in steps[10:16])
+    assert all(s.ok for s in steps[16:])
+
+
+def test_rgbd_missing_depth_is_an_error(seven):
+    src = create_source("rgbd", seven_rig())
+    with pytest.raises(ValueError, match="depth"):
+        src.step(0.0, {"rgb": seven[0][0][1]["rgb"]})
+
+
+def test_depth_to_cloud_backprojects():
+    K = np.array([[500.0, 0, 4], [0, 500.0, 3], [0, 0, 1]])
+    d = np.zeros((6, 8), np.float32)
+    d[3, 4] = 2.0  # the principal point
+    d[0, 0] = 1.0
+    c = depth_to_cloud(d, K, stride=1)
+    assert len(c) == 2
+    assert np.allclose(c[np.argmax(c[:, 2])], [0, 0, 2])
+    assert np.allclose(c[np.argmin(c[:, 2])], [-4 / 500, -3 / 500, 1])
+
+
+def test_kiss_icp_on_depth_clouds(seven):
+    frames, gt = seven
+    src = create_source("kiss-icp", seven_rig())
+    steps = [src.step(t, im) for t, im in frames[::2]]
+    assert all(s.ok for s in steps)
+    assert ate(chain(steps), gt[::2]) < 0.1
+    bad = src.step(99.0, {"depth": np.zeros_like(frames[0][1]["depth"])})
+    assert not bad.ok and not bad.information.any()
+
+
+def test_kiss_icp_on_point_clouds():
+    # A synthetic room sampled from a moving sensor: ICP must recover the translation.
+    rng = np.random.default_rng(3)
+    walls = []
+    for axis in range(3):
+        for side in (-4.0, 4.0):
+            p = rng.uniform(-4, 4, (4000, 3))
+            p[:, axis] = side
+            walls.append(p)
+    room = np.concatenate(walls)
+    src = create_source("kiss-icp", None, profile="indoor", max_range=10.0)
+    T = np.eye(4)
+    for k in range(10):
+        pos = np.array([0.05 * k, 0.02 * k, 0.0])
+        s = src.step(0.1 * k, {}, room - pos)
+        assert s.ok
+        T = T @ s.T_prev_curr
+    assert np.allclose(T[:3, 3], [0.45, 0.18, 0.0], atol=0.02)
+
+
+def test_mono_kitti_sim3():
+    need(KITTI)
+    frames, gt = kitti_frames(KITTI, limit=30)
+    src = create_source("mono", kitti_rig())
+    steps = [src.step(t, {"left": im["left"]}) for t, im in frames]
+    assert sum(s.ok for s in steps) >= 28
+    assert ate(chain(steps), gt, sim3=True) < 1.5
+
+
+def test_mono_scale_from_depth(seven):
+    frames, gt = seven
+    src = create_source("mono", seven_rig(), scale_from="depth")
+    steps = [src.step(t, im) for t, im in frames]
+    assert any("initialised" in s.message for s in steps)
+    est = chain(steps)
+    # Metric scale from the depth image: se3 (no scale) ATE is already small.
+    assert ate(est, gt) < 0.15
+
+
+def test_mono_black_frames_fail_then_reinitialise():
+    need(KITTI)
+    frames, _ = kitti_frames(KITTI, limit=16)
+    black = {"left": np.zeros_like(frames[0][1]["left"])}
+    seq = [(t, {"left": im["left"]}) for t, im in frames[:6]] + [(0.55 + 0.01 * k, black) for k in range(5)] + \
+          [(t, {"left": im["left"]}) for t, im in frames[6:]]
+    src = create_source("mono", kitti_rig())
+    steps = [src.step(t, im) for t, im in seq]
+    assert all(s.ok for s in steps[:6])
+    assert not any(s.ok for s in steps[6:12])  # black, then the new reference frame
+    assert all(not s.information.any() for s in steps[6:12])
+    # Re-initialising needs parallax (here 2 frames, reported not-ok), then tracking is back.
+    assert any("initialised" in s.message for s in steps[12:15])
+    assert all(s.ok for s in steps[15:])
