@@ -13,9 +13,12 @@ DataRootOption = typer.Option(
 
 
 def console(quiet: bool = False):
+    """A rich console; when piped (scripts, CI logs) it is 160 columns wide so tables keep full names."""
+    import sys
+
     from rich.console import Console
 
-    return Console(quiet=quiet, stderr=False)
+    return Console(quiet=quiet, stderr=False, width=None if sys.stdout.isatty() else 160)
 
 
 def metrics_table(title: str, rows: list[tuple[str, object]]):
