@@ -1,0 +1,175 @@
+"""The DeepSeqSLAM paper's Nordland experiment: summer reference, winter query, 3576 frames.
+
+    python benchmarks/nordland.py --json                       # the full grid (heavy on 2 cores)
+    python benchmarks/nordland.py --json --methods deepseqslam --ds 2 --positions none,odometry
+
+One JSON object per line: method, ds, descriptor, positions, auc (recall over all queries),
+average_precision (sklearn over top-1 matches), recall_at_1, train_seconds, match_seconds, frames,
+tunnels. A match is correct within +-(ds + 10) frames (the paper's tolerance). Baselines
+(SeqSLAM, Delta, single-frame) ignore positions and report positions "none". The full route is
+evaluated (tunnels and station stops included, as in the paper); ``--tunnels exclude`` also drops
+the dark (tunnel) query frames from the evaluation. Positions: ``gt`` is the per-frame GPS track
+(one frame is ~240 m of track, so it names the place by itself), ``gps:SIGMA`` adds noise,
+``odometry`` is simulated drifting wheel odometry used only relative to each window, ``none``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+DATA = REPO / ".." / "shared" / "data"
+ONNX = "onnx:" + str((DATA / "models" / "mobilenet_v1_imagenet_embedding.onnx").resolve())
+METHODS = ("deepseqslam", "seqslam", "delta", "single")
+DARK = 20.0  # mean grey level below which a frame is a tunnel frame
+
+# The DeepSeqSLAM training recipe (see the module docstring of loop_closure.deepseqslam.recognizer
+# and the ablation in the report); augment = augmented copies of the reference images.
+RECIPE = {"hidden": 512, "batch_size": 256, "lr": 2e-3, "whiten": "auto"}
+# Cross-entropy epochs: 0 for the imprinted recipe (positions none / odometry); the GPS modes train
+# as in the paper (random init), bounded to keep the grid within minutes on 2 shared cores.
+EPOCHS = {("absolute", 2): 8, ("absolute", 10): 4}
+AUGMENT = {"patchnorm": 8, "onnx": 0}  # ONNX on CPU runs ~50 images/s: no augmented copies by default
+
+
+def _image(frame) -> np.ndarray:
+    return frame.images["rgb"]
+
+
+def descriptors(spec: str, dataset, n: int, cache: Path | None) -> np.ndarray:
+    from loop_closure.descriptors import compute_descriptors, create_descriptor
+
+    d = create_descriptor(spec)
+    return compute_descriptors(d, lambda i: _image(dataset[i]), n, cache, f"nordland:{dataset.path.resolve()}")
+
+
+def augmented(spec: str, dataset, n: int, copies: int, seed: int = 0) -> np.ndarray | None:
+    """(copies, n, D) descriptors of photometrically augmented reference images (or None)."""
+    from loop_closure.deepseqslam.augment import augmented_descriptors
+    from loop_closure.descriptors import create_descriptor
+
+    if copies <= 0:
+        return None
+    return augmented_descriptors(create_descriptor(spec), [_image(dataset[i]) for i in range(n)], copies, seed)
+
+
+def evaluate(top, ds: int, keep: np.ndarray) -> dict:
+    from slam.evaluation.place import correct_by_frames, place_metrics, tolerance_frames
+
+    tol = tolerance_frames(ds)
+    correct = correct_by_frames(top.idx, np.arange(len(top.idx)), tol)
+    m = place_metrics(correct[keep], top.confidence[keep], tol)
+    return {"auc": round(m.auc, 4), "average_precision": round(m.average_precision, 4),
+            "recall_at_1": round(m.recall_at_1, 4), "recall_at_5": None if m.recall_at_5 is None else round(m.recall_at_5, 4),
+            "tolerance_frames": tol}
+
+
+def run(args) -> list[dict]:
+    from slam.datasets.registry import open_sequence
+    from slam.positions import make_positions
+    from slam.vpr_run import build_recognizer
+
+    root = Path(args.data)
+    ref, qry = open_sequence("nordland-summer", root), open_sequence("nordland-winter", root)
+    n = min(len(ref), len(qry)) if args.frames is None else args.frames
+    cache = None if args.no_cache else Path(args.cache)
+    keep = np.ones(n, bool)
+    tunnels = "included (full route, as in the paper)"
+    if args.tunnels == "exclude":
+        import cv2
+
+        grey = np.array([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).mean() for p in qry.files[:n]])
+        keep = grey >= DARK
+        tunnels = f"excluded from evaluation ({int((~keep).sum())} dark query frames)"
+    rows = []
+    for spec in args.descriptors:
+        kind = spec.partition(":")[0]
+        t0 = time.perf_counter()
+        dr, dq = descriptors(spec, ref, n, cache), descriptors(spec, qry, n, cache)
+        desc_s = time.perf_counter() - t0
+        aug = None
+        for ds in args.ds:
+            for method in args.methods:
+                modes = args.positions if method == "deepseqslam" else ["none"]
+                for mode in modes:
+                    pr = make_positions(mode, ref, seed=1)
+                    pq = make_positions(mode, qry, seed=2)  # another traversal: other noise
+                    params = {}
+                    if method == "deepseqslam":
+                        epochs = args.epochs if args.epochs is not None else EPOCHS.get((pr.frame, ds), 0)
+                        params = {**RECIPE, "epochs": epochs, "seed": args.seed}
+                    rec = build_recognizer(method, ds, pr.frame, params)
+                    fit_kw = {}
+                    if method == "deepseqslam":
+                        copies = AUGMENT.get(kind, 0) if args.augment is None else args.augment
+                        if aug is None and copies > 0:
+                            aug = augmented(spec, ref, n, copies, args.seed)
+                        fit_kw = {"augmented": aug if copies > 0 else None}
+                    t = time.perf_counter()
+                    rec.fit(dr, None if pr.positions is None else pr.positions[:n], **fit_kw)
+                    train_s = time.perf_counter() - t
+                    t = time.perf_counter()
+                    top = rec.match_topk(dq, None if pq.positions is None else pq.positions[:n], k=10)
+                    match_s = time.perf_counter() - t
+                    row = {"method": method, "ds": ds, "descriptor": kind, "positions": pr.label,
+                           **evaluate(top, ds, keep), "train_seconds": round(train_s, 1),
+                           "match_seconds": round(match_s, 2), "descriptor_seconds": round(desc_s, 1),
+                           "frames": int(keep.sum()), "tunnels": tunnels}
+                    if method == "deepseqslam":
+                        row["train_accuracy"] = round(rec.train_result.train_accuracy, 4)
+                        row["augmented_copies"] = 0 if fit_kw["augmented"] is None else len(fit_kw["augmented"])
+                        st = rec.settings
+                        row["recipe"] = {**params, "whiten": st.whiten, "imprint": st.imprint,
+                                         "integrator_init": st.integrator_init, "position_frame": pr.frame,
+                                         "position_scale": st.position_scale}
+                    rows.append(row)
+                    print(json.dumps(row) if args.json else _line(row), flush=True)
+    return rows
+
+
+def _line(r: dict) -> str:
+    return (f"{r['method']:12s} ds={r['ds']:<3d} {r['descriptor']:9s} pos={r['positions']:9s} auc={r['auc']:.3f} "
+            f"ap={r['average_precision']:.3f} r@1={r['recall_at_1']:.3f} train={r['train_seconds']}s match={r['match_seconds']}s")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="one JSON object per line")
+    ap.add_argument("--data", default=str(DATA), help="data root holding nordland/ (default ../shared/data)")
+    ap.add_argument("--methods", default=",".join(METHODS), type=lambda s: s.split(","))
+    ap.add_argument("--ds", default="2,10", type=lambda s: [int(v) for v in s.split(",")])
+    ap.add_argument("--descriptors", default=f"patchnorm,{ONNX}", type=lambda s: s.split(","),
+                    help="descriptor specs, comma-separated (default patchnorm and the MobileNet ONNX model)")
+    ap.add_argument("--positions", default="gt,gps:20,odometry,none", type=lambda s: s.split(","),
+                    help="DeepSeqSLAM position modes")
+    ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    ap.add_argument("--epochs", type=int, default=None, help="DeepSeqSLAM cross-entropy epochs (default: 0 imprinted for none/odometry; 8 at ds 2, 4 at ds 10 for gt/gps)")
+    ap.add_argument("--augment", type=int, default=None, help="augmented reference copies (default 8 patchnorm, 0 onnx)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tunnels", choices=("include", "exclude"), default="include")
+    ap.add_argument("--cache", default=str(Path.home() / ".cache" / "deepseqslam" / "descriptors"))
+    ap.add_argument("--no-cache", action="store_true")
+    args = ap.parse_args(argv)
+    bad = [m for m in args.methods if m not in METHODS]
+    if bad:
+        ap.error(f"unknown methods {bad}; choose from {METHODS}")
+    if not (Path(args.data) / "nordland" / "summer").is_dir():
+        print(f"nordland data not found under {args.data}/nordland", file=sys.stderr)
+        return 2
+    import torch
+
+    torch.set_num_threads(1)  # shared cores: one thread is faster than two fighting (measured)
+    run(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

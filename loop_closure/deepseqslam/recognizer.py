@@ -1,0 +1,296 @@
+"""DeepSeqSLAM as a loop_closure.PlaceRecognizer: fit on a reference traversal, name places of
+query windows. Scores are softmax probabilities over the N reference places (rows sum to 1).
+
+Recipe (measured on Nordland summer->winter; see the report / benchmarks/nordland.py):
+1. descriptors centred on the reference mean, PCA-whitened to ``whiten`` dims (fitted on the
+   reference), L2-normalised x sqrt(K);
+2. the LSTM starts as a near-linear sequence embedder (``integrator_init``: open gates, rotation
+   recurrence), so a window's hidden state is ~ a sum of per-frame projections in rotated copies;
+3. the classifier is imprinted (``imprint``): row j = the mean normalised hidden state of reference
+   window j over the real and the augmented copies of the reference images;
+4. optional cross-entropy epochs (Adam; soft targets, noise, jitter available) refine it. On one
+   traversal they overfit appearance and lowered cross-season AUC, so the default is 0 epochs.
+GPS modes (``position_frame="absolute"``: min-max [-1, 1] x 1000 as in the public code) keep the
+paper's recipe: random init, cross-entropy training (30 epochs by default).
+The position input is described in ``windows.py`` (``relative`` = odometry, None = none).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from loop_closure.base import PlaceMatch, QueryWindow
+from loop_closure.matching import TopKMatches, row_blocks, topk_rows
+
+log = logging.getLogger(__name__)
+
+# Defaults per position frame: absolute [-1, 1] x 1000 follows the public code; relative: metres / 1 km.
+DEFAULT_POSITION_SCALE = {"absolute": 1000.0, "relative": 1000.0}
+
+
+@dataclass
+class DeepSeqSLAMSettings:
+    """Everything that defines a DeepSeqSLAM besides its weights (saved with the model)."""
+
+    ds: int = 10
+    hidden: int = 512
+    epochs: int | None = None
+    lr: float = 1e-3
+    batch_size: int = 64
+    weight_decay: float = 0.0
+    seed: int = 0
+    device: str = "cpu"
+    position_frame: str | None = None
+    position_scale: float | None = None
+    label_sigma: float = 0.0
+    label_radius: int = 0
+    feature_noise: float = 0.0
+    input_dropout: float = 0.0
+    window_jitter: int = 0
+    position_noise_m: float = 0.0
+    position_scale_jitter: float = 0.0
+    whiten: int | str | None = "auto"  # PCA-whitening dims; None: off; auto: ~hidden/ds (see __init__)
+    forget_bias: float = 0.0
+    integrator_init: float | None = None
+    imprint: bool | None = None
+    imprint_scale: float = 30.0
+    extra: dict = field(default_factory=dict)
+
+
+class DeepSeqSLAM:
+    """CNN descriptor + position -> LSTM(hidden) -> N-way classifier over the reference places.
+
+    ds: window length (frames); hidden: LSTM units (paper 512); epochs: cross-entropy epochs
+    (None: 0 with imprinting, 30 without); the remaining keywords are ``DeepSeqSLAMSettings`` /
+    ``train.TrainConfig`` fields (None for imprint / integrator_init: by position frame, above). ``checkpoint_dir``/``resume`` make fit
+    write a checkpoint every epoch and continue from the last one.
+    """
+
+    name = "deepseqslam"
+
+    def __init__(self, ds: int = 10, hidden: int = 512, epochs: int | None = None, lr: float = 1e-3,
+                 checkpoint_dir: str | Path | None = None, resume: bool = False, block_rows: int = 1024,
+                 **settings) -> None:
+        if ds < 1:
+            raise ValueError(f"ds must be >= 1, got {ds}")
+        self.settings = DeepSeqSLAMSettings(ds=ds, hidden=hidden, epochs=epochs, lr=lr, **settings)
+        s = self.settings
+        if s.position_frame is not None and s.position_scale is None:
+            s.position_scale = DEFAULT_POSITION_SCALE[s.position_frame]
+        # The season-robust recipe (imprinted sequence-template start, no gradient epochs) unless
+        # positions are absolute: x1000-scaled GPS saturates the near-linear start, so GPS modes
+        # keep the paper's recipe (random init, 30 epochs of cross-entropy).
+        if s.whiten == "auto":
+            # One hidden state holds ds superimposed frames, so fewer dims per frame for longer
+            # windows: k ~ hidden / ds as a power of two in 32..256. Measured on the full Nordland
+            # route, ds = 10: k 256 / 128 / 64 / 32 -> AUC 0.32 / 0.39 / 0.49 / 0.44; ds = 2 best at 256.
+            s.whiten = int(min(256, max(32, 2 ** round(np.log2(hidden / ds)))))
+        elif s.whiten is not None and (not isinstance(s.whiten, int) or s.whiten < 1):
+            raise ValueError(f"whiten must be a positive int, 'auto' or None; got {s.whiten!r}")
+        absolute = s.position_frame == "absolute"
+        if s.imprint is None:
+            s.imprint = not absolute
+        if s.integrator_init is None:
+            s.integrator_init = 0.0 if absolute else 0.3
+        if s.epochs is None:
+            s.epochs = 0 if s.imprint else 30
+        self.ds = ds
+        self.checkpoint_dir = None if checkpoint_dir is None else str(checkpoint_dir)
+        self.resume = resume
+        self.block_rows = block_rows
+        self.net = None
+        self.mean: np.ndarray | None = None
+        self.proj: np.ndarray | None = None
+        self.norm = None
+        self.ref_positions: np.ndarray | None = None
+        self.train_result = None
+
+    # -- preprocessing --------------------------------------------------------------------------
+    def _fit_features(self, d: np.ndarray) -> None:
+        """Reference statistics: mean (D,), and with ``whiten`` = k the PCA projection (D, k) scaled
+        to unit variance per component. Whitening fitted on the reference alone flattens the few
+        dominant appearance directions (illumination, season): single-frame recall@1 summer->winter
+        on Nordland patchnorm goes 12% -> 23% (k = 512)."""
+        self.mean = d.mean(axis=0)
+        k = self.settings.whiten
+        self.proj = None
+        if k:
+            x = (d - self.mean).astype(np.float64)
+            k = min(int(k), min(x.shape) - 1)
+            # Eigen-decompose the smaller Gram matrix (N, N) or (D, D): much cheaper than an SVD;
+            # one BLAS thread, since LAPACK's threads thrash on shared cores (measured 6x slower).
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1):
+                var, vecs = self._eig(x, k)
+            self.proj = (vecs / np.sqrt(var + 1e-6 * var[0])).astype(np.float32)
+
+    @staticmethod
+    def _eig(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Top-k principal variances (k,) and directions (D, k) of centred data x (N, D)."""
+        if x.shape[0] < x.shape[1]:
+            var, u = np.linalg.eigh(x @ x.T)
+            var, u = var[::-1][:k], u[:, ::-1][:, :k]
+            return var / len(x), x.T @ u / np.sqrt(np.maximum(var, 1e-12))
+        var, vecs = np.linalg.eigh(x.T @ x / len(x))
+        return var[::-1][:k], vecs[:, ::-1][:, :k]
+
+    def _features(self, descriptors: np.ndarray) -> np.ndarray:
+        """(..., D) -> (..., K) float32: centred on the reference mean, whitened (when set), unit L2
+        norm x sqrt(K) (unit variance per element, the scale an LSTM is initialised for)."""
+        x = np.asarray(descriptors, dtype=np.float32) - self.mean
+        if self.proj is not None:
+            x = x @ self.proj
+        nrm = np.linalg.norm(x, axis=-1, keepdims=True)
+        return (x / np.maximum(nrm, 1e-12) * np.sqrt(x.shape[-1])).astype(np.float32)
+
+    def _check_positions(self, positions: np.ndarray | None, n: int, what: str) -> np.ndarray | None:
+        frame = self.settings.position_frame
+        if frame is None:
+            if positions is not None:
+                raise ValueError(f"{what}: positions given but this DeepSeqSLAM has position_frame=None")
+            return None
+        if positions is None:
+            raise ValueError(f"{what}: this DeepSeqSLAM was built with position_frame={frame!r}: give positions (N, 2)")
+        p = np.asarray(positions, dtype=np.float64)
+        if p.shape != (n, 2):
+            raise ValueError(f"{what}: positions must be ({n}, 2), got {p.shape}")
+        return p
+
+    # -- PlaceRecognizer ------------------------------------------------------------------------
+    def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None,
+            augmented: np.ndarray | None = None):
+        """Train on the reference. descriptors (N, D); positions (N, 2) metres or None; augmented
+        (A, N, D) optional descriptors of augmented copies of the reference images (each frame of a
+        training window picks one of the A + 1 copies at random). Returns train.TrainResult."""
+        from loop_closure.deepseqslam.model import ModelConfig
+        from loop_closure.deepseqslam.train import TrainConfig, train
+        from loop_closure.deepseqslam.windows import PositionNormalizer
+
+        d = np.asarray(descriptors, dtype=np.float32)
+        if d.ndim != 2 or len(d) < 2:
+            raise ValueError(f"descriptors must be (N, D) with N >= 2, got {d.shape}")
+        s = self.settings
+        p = self._check_positions(positions, len(d), "fit")
+        self._fit_features(d)
+        bank = self._features(d)[None]
+        if augmented is not None:
+            aug = np.asarray(augmented, dtype=np.float32)
+            if aug.ndim != 3 or aug.shape[1:] != d.shape:
+                raise ValueError(f"augmented must be (A, {d.shape[0]}, {d.shape[1]}), got {aug.shape}")
+            bank = np.concatenate([bank, self._features(aug)], axis=0)
+        self.norm = None if p is None else PositionNormalizer(s.position_frame, float(s.position_scale)).fit(p)
+        self.ref_positions = p
+        mcfg = ModelConfig(bank.shape[2], 0 if p is None else 2, s.hidden, len(d), s.input_dropout)
+        tcfg = TrainConfig(epochs=s.epochs, lr=s.lr, batch_size=s.batch_size, weight_decay=s.weight_decay,
+                           seed=s.seed, device=s.device, label_sigma=s.label_sigma, label_radius=s.label_radius,
+                           feature_noise=s.feature_noise, window_jitter=s.window_jitter,
+                           position_noise_m=s.position_noise_m, position_scale_jitter=s.position_scale_jitter,
+                           forget_bias=s.forget_bias, integrator_init=s.integrator_init, imprint=s.imprint, imprint_scale=s.imprint_scale,
+                           checkpoint_dir=self.checkpoint_dir, resume=self.resume)
+        self.net, self.train_result = train(bank, p, self.norm, self.ds, mcfg, tcfg)
+        self.net.eval()
+        log.info("DeepSeqSLAM trained: %d places, %d epochs, train accuracy %.3f, %.1f s", len(d),
+                 self.train_result.epochs, self.train_result.train_accuracy, self.train_result.seconds)
+        return self.train_result
+
+    @property
+    def places(self) -> int:
+        self._need_fit()
+        return self.net.cfg.places
+
+    def _need_fit(self) -> None:
+        if self.net is None:
+            raise RuntimeError("DeepSeqSLAM: call fit() or load() first")
+
+    def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):
+        """Yield (row_start, probabilities (B, N) float32) over the query traversal."""
+        import torch
+
+        from loop_closure.deepseqslam.train import build_inputs
+        from loop_closure.deepseqslam.windows import window_indices
+
+        self._need_fit()
+        d = np.asarray(descriptors, dtype=np.float32)
+        if d.ndim != 2 or d.shape[1] != len(self.mean):
+            raise ValueError(f"descriptors must be (M, {len(self.mean)}), got {d.shape}")
+        p = self._check_positions(positions, len(d), "match")
+        feats = self._features(d)[None]
+        dev = next(self.net.parameters()).device
+        with torch.no_grad():
+            for a, b in row_blocks(len(d), self.block_rows):
+                idx = window_indices(len(d), self.ds, np.arange(a, b))
+                x = build_inputs(feats, idx, None, None if p is None else p[idx], self.norm)
+                prob = torch.softmax(self.net(torch.from_numpy(x).to(dev)), dim=1)
+                yield a, prob.cpu().numpy().astype(np.float32)
+
+    def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """Scores (M, N) float32: softmax probabilities of the window ending at each query frame
+        (the first ds-1 windows repeat the first frame)."""
+        from loop_closure.matching import collect_full
+
+        return collect_full(self._blocks(descriptors, positions), len(descriptors), self.places)
+
+    def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
+        """Top-k places per query frame without holding (M, N): blocks of ``block_rows`` rows;
+        confidence = top-1 probability."""
+        m = len(descriptors)
+        idx = np.zeros((m, min(k, self.places)), np.int64)
+        sc = np.zeros(idx.shape, np.float32)
+        for a, prob in self._blocks(descriptors, positions):
+            bi, bs = topk_rows(prob, k)
+            idx[a:a + len(prob)], sc[a:a + len(prob)] = bi, bs
+        return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
+
+    def query(self, window: QueryWindow) -> PlaceMatch:
+        """The place named by one window (ds, D) (shorter windows are padded with their first frame)."""
+        d = np.asarray(window.descriptors, dtype=np.float32)
+        p = None if window.positions is None else np.asarray(window.positions)
+        if len(d) < self.ds:
+            pad = self.ds - len(d)
+            d = np.concatenate([np.repeat(d[:1], pad, 0), d])
+            p = None if p is None else np.concatenate([np.repeat(p[:1], pad, 0), p])
+        top = self.match_topk(d[-self.ds:], None if p is None else p[-self.ds:], k=1)
+        return PlaceMatch(int(window.query_idx), int(top.idx[-1, 0]), float(top.confidence[-1]))
+
+    # -- persistence ----------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """One file: weights, network shape, settings, descriptor mean, position normaliser."""
+        import torch
+
+        self._need_fit()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        state = {"format": "deepseqslam-v1", "model": self.net.state_dict(), "model_config": self.net.cfg.to_json(),
+                 "settings": asdict(self.settings), "mean": self.mean, "proj": self.proj,
+                 "norm": None if self.norm is None else self.norm.to_json(),
+                 "train": None if self.train_result is None else asdict(self.train_result)}
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "cpu") -> "DeepSeqSLAM":
+        import torch
+
+        from loop_closure.deepseqslam.model import DeepSeqNet, ModelConfig
+        from loop_closure.deepseqslam.windows import PositionNormalizer
+
+        state = torch.load(Path(path), map_location=device, weights_only=False)
+        if not isinstance(state, dict) or state.get("format") != "deepseqslam-v1":
+            raise ValueError(f"{path}: not a DeepSeqSLAM model file (expected format deepseqslam-v1)")
+        s = dict(state["settings"])
+        s["device"] = device
+        obj = cls(**s)
+        obj.net = DeepSeqNet(ModelConfig(**state["model_config"])).to(device)
+        obj.net.load_state_dict(state["model"])
+        obj.net.eval()
+        obj.mean = np.asarray(state["mean"], dtype=np.float32)
+        obj.proj = None if state["proj"] is None else np.asarray(state["proj"], dtype=np.float32)
+        obj.norm = None if state["norm"] is None else PositionNormalizer.from_json(state["norm"])
+        return obj

@@ -1,0 +1,267 @@
+"""Training loop of DeepSeqSLAM: Adam, soft cross-entropy, checkpoints every epoch, resumable,
+seeded, optionally DistributedDataParallel (launched by torchrun: gloo on CPU, nccl on GPU).
+
+Every epoch visits each reference place once as the last frame of a window (split across ranks
+under DDP). Generalisation aids (all optional, see ``TrainConfig``): per-frame choice among
+augmented descriptor copies, variable-stride windows, Gaussian soft targets over neighbouring
+places, feature noise, input dropout, weight decay, position noise.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from loop_closure.deepseqslam.model import DeepSeqNet, ModelConfig, soft_cross_entropy
+from loop_closure.deepseqslam.windows import PositionNormalizer, jittered_windows
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters. ``label_sigma`` is in places (0 = one-hot); ``feature_noise`` is the std of
+    Gaussian noise added to the (unit-variance) descriptor features; ``window_jitter`` the max extra
+    stride per window step; ``position_noise_m`` noise on absolute positions in metres,
+    ``position_scale_jitter`` a random per-window scale (1 +- x) of relative (odometry) motion."""
+
+    epochs: int = 30
+    lr: float = 1e-3
+    batch_size: int = 64
+    weight_decay: float = 0.0
+    seed: int = 0
+    device: str = "cpu"
+    label_sigma: float = 0.0
+    label_radius: int = 0
+    feature_noise: float = 0.0
+    window_jitter: int = 0
+    position_noise_m: float = 0.0
+    position_scale_jitter: float = 0.0
+    forget_bias: float = 0.0
+    integrator_init: float = 0.0
+    imprint: bool = False
+    imprint_scale: float = 30.0
+    checkpoint_dir: str | None = None
+    resume: bool = False
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class TrainResult:
+    epochs: int  # the epoch count reached (continues across resumes)
+    loss: float
+    train_accuracy: float  # top-1 on the clean reference windows, exact place
+    seconds: float
+    history: list[float] = field(default_factory=list)
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size); initialises the process group when launched by torchrun."""
+    if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) <= 1:
+        return 0, 1
+    if not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() and os.environ.get("SLAM_DDP_BACKEND") != "gloo" else "gloo"
+        dist.init_process_group(backend=backend)
+    return dist.get_rank(), dist.get_world_size()
+
+
+def soft_targets(end: np.ndarray, n: int, sigma: float, radius: int) -> np.ndarray:
+    """(B, N) float32 target distributions: Gaussian over places end-radius..end+radius."""
+    t = np.zeros((len(end), n), np.float32)
+    if sigma <= 0 or radius <= 0:
+        t[np.arange(len(end)), end] = 1.0
+        return t
+    off = np.arange(-radius, radius + 1)
+    w = np.exp(-0.5 * (off / sigma) ** 2).astype(np.float32)
+    cols = end[:, None] + off[None, :]
+    ok = (cols >= 0) & (cols < n)
+    rows = np.broadcast_to(np.arange(len(end))[:, None], cols.shape)
+    t[rows[ok], cols[ok]] = np.broadcast_to(w, cols.shape)[ok]
+    return t / t.sum(axis=1, keepdims=True)
+
+
+def build_inputs(bank: np.ndarray, idx: np.ndarray, aug: np.ndarray | None = None,
+                 window_positions: np.ndarray | None = None, norm: PositionNormalizer | None = None) -> np.ndarray:
+    """Network input (B, T, D [+2]) for windows idx (B, T); aug (B, T) picks a copy of the bank
+    (A, N, D); window_positions (B, T, 2) raw metres, turned into features by ``norm``."""
+    x = bank[0 if aug is None else aug, idx]
+    if window_positions is None or norm is None:
+        return np.array(x, dtype=np.float32)
+    return np.concatenate([x, norm(window_positions)], axis=2).astype(np.float32)
+
+
+def integrator_init(net: DeepSeqNet, gain: float, seed: int) -> None:
+    """Start the LSTM as a near-linear sequence embedder: input/output gates open (bias +6), forget
+    gate closed (bias -6), cell input g = tanh(gain * U x_t + Q h_{t-1}) with U orthonormal columns
+    and Q a random rotation. Then h_T ~ sum_k Q^k U x_{T-k}: each frame of the window lands in its
+    own rotated copy of the input space, so <h_query, h_ref> ~ sum of per-frame similarities
+    (SeqSLAM's diagonal sum) rather than the similarity of summed frames (measured on Nordland
+    summer->winter, 1200 places, ds = 10: AUC 0.44 vs 0.12 for summed inputs)."""
+    h = net.cfg.hidden
+    w_ih, w_hh = net.lstm.weight_ih_l0, net.lstm.weight_hh_l0
+    d_in = w_ih.shape[1]
+    g = torch.Generator().manual_seed(seed)
+    u, _ = torch.linalg.qr(torch.randn(max(h, d_in), min(h, d_in), generator=g))
+    u = u if h >= d_in else u.T
+    q, _ = torch.linalg.qr(torch.randn(h, h, generator=g))
+    with torch.no_grad():
+        for t in (w_ih, w_hh, net.lstm.bias_ih_l0, net.lstm.bias_hh_l0):
+            t.zero_()
+        w_ih[2 * h:3 * h] = (gain * u[:h, :d_in]).to(w_ih.device)
+        w_hh[2 * h:3 * h] = q.to(w_hh.device)
+        for b in (net.lstm.bias_ih_l0, net.lstm.bias_hh_l0):
+            b[:h], b[h:2 * h], b[3 * h:] = 3.0, -3.0, 3.0
+
+
+def set_forget_bias(net: DeepSeqNet, value: float) -> None:
+    """Forget-gate bias (PyTorch gate order i, f, g, o; split over both bias vectors): a high value
+    makes the cell sum its inputs over the whole window instead of forgetting them in ~2 steps."""
+    h = net.cfg.hidden
+    with torch.no_grad():
+        for b in (net.lstm.bias_ih_l0, net.lstm.bias_hh_l0):
+            b[h:2 * h] = value / 2.0
+
+
+@torch.no_grad()
+def imprint(net: DeepSeqNet, bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormalizer | None,
+            ds: int, dev: torch.device, scale: float) -> None:
+    """Weight imprinting (Qi, Brown & Lowe, CVPR 2018): row j of the classifier = the normalised
+    hidden state of reference window j (averaged over the bank's copies), bias 0. The network then
+    starts as a nearest-template matcher over window embeddings, which generalises across
+    conditions far better than a classifier fitted to one example per place; training refines it."""
+    from loop_closure.deepseqslam.windows import window_indices
+
+    n = bank.shape[1]
+    acc = torch.zeros(n, net.cfg.hidden, device=dev)
+    for copy in range(bank.shape[0]):
+        for a in range(0, n, 1024):
+            idx = window_indices(n, ds, np.arange(a, min(n, a + 1024)))
+            aug = np.full(idx.shape, copy)
+            x = build_inputs(bank, idx, aug, None if positions is None else positions[idx], norm)
+            out, _ = net.lstm(torch.from_numpy(x).to(dev))
+            acc[a:a + len(idx)] += torch.nn.functional.normalize(out[:, -1], dim=1)
+    w = torch.nn.functional.normalize(acc, dim=1)
+    net.head.weight.copy_(w * scale)
+    net.head.bias.zero_()
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormalizer | None, ds: int,
+          mcfg: ModelConfig, cfg: TrainConfig) -> tuple[DeepSeqNet, TrainResult]:
+    """Train on one reference traversal.
+
+    bank: (A, N, D) float32 descriptors of the N reference places (copy 0 = the real images, others
+      augmented); positions: (N, 2) metres or None; norm: fitted PositionNormalizer or None.
+    """
+    rank, world = _distributed()
+    dev = torch.device(cfg.device)
+    if dev.type == "cuda" and world > 1:
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    a, n, _ = bank.shape
+    torch.manual_seed(cfg.seed)
+    net = DeepSeqNet(mcfg).to(dev)
+    if cfg.integrator_init > 0:
+        integrator_init(net, cfg.integrator_init, cfg.seed)
+    if cfg.forget_bias:
+        set_forget_bias(net, cfg.forget_bias)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start, history = 0, []
+    ckdir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
+    if ckdir is not None and cfg.resume and (ckdir / "last.pt").exists():
+        ck = torch.load(ckdir / "last.pt", map_location=dev, weights_only=False)
+        if ck["model_config"] != mcfg.to_json():
+            raise ValueError(f"{ckdir / 'last.pt'}: checkpoint is for a different network {ck['model_config']}")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        start, history = int(ck["epoch"]), list(ck["history"])
+        log.info("resumed from %s at epoch %d", ckdir / "last.pt", start)
+    if cfg.imprint and start == 0:
+        imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale)
+    model = net
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[dev.index] if dev.type == "cuda" else None)
+    t0 = time.perf_counter()
+    for epoch in range(start, cfg.epochs):
+        # Seeded per epoch (not per run) so that a resumed run draws what the full run would have.
+        rng = np.random.default_rng([cfg.seed, epoch])
+        torch.manual_seed(cfg.seed * 100003 + epoch)
+        order = rng.permutation(n)
+        per_rank = -(-n // world)
+        mine = order[rank * per_rank:(rank + 1) * per_rank]
+        if len(mine) < per_rank:  # equal step counts on every rank, or DDP deadlocks
+            mine = np.concatenate([mine, order[: per_rank - len(mine)]])
+        model.train()
+        total, count = 0.0, 0
+        for b in range(0, len(mine), cfg.batch_size):
+            end = mine[b:b + cfg.batch_size]
+            idx = jittered_windows(end, ds, rng, n, cfg.window_jitter)
+            aug = rng.integers(0, a, size=idx.shape) if a > 1 else None
+            wpos = None
+            if positions is not None and norm is not None:
+                wpos = _noisy_positions(positions, idx, norm, cfg, rng)
+            x = build_inputs(bank, idx, aug, wpos, norm)
+            if cfg.feature_noise > 0:
+                x[..., : bank.shape[2]] += rng.normal(0, cfg.feature_noise, size=x[..., : bank.shape[2]].shape).astype(np.float32)
+            y = soft_targets(end, n, cfg.label_sigma, cfg.label_radius)
+            logits = model(torch.from_numpy(x).to(dev))
+            loss = soft_cross_entropy(logits, torch.from_numpy(y).to(dev))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(end)
+            count += len(end)
+        history.append(total / max(count, 1))
+        log.info("epoch %d/%d loss %.4f", epoch + 1, cfg.epochs, history[-1])
+        if ckdir is not None and rank == 0:
+            ckdir.mkdir(parents=True, exist_ok=True)
+            state = {"epoch": epoch + 1, "model": net.state_dict(), "optimizer": opt.state_dict(),
+                     "history": history, "model_config": mcfg.to_json(), "train_config": cfg.to_json()}
+            _atomic_save(state, ckdir / f"epoch_{epoch + 1:03d}.pt")
+            _atomic_save(state, ckdir / "last.pt")
+    acc = train_accuracy(net, bank[0], positions, norm, ds, dev)
+    result = TrainResult(max(start, cfg.epochs), history[-1] if history else float("nan"), acc,
+                         time.perf_counter() - t0, history)
+    return net, result
+
+
+def _noisy_positions(positions: np.ndarray, idx: np.ndarray, norm: PositionNormalizer, cfg: TrainConfig,
+                     rng: np.random.Generator) -> np.ndarray:
+    """(B, T, 2) raw window positions with training noise."""
+    w = positions[idx].astype(np.float64)
+    if norm.frame == "absolute" and cfg.position_noise_m > 0:
+        w = w + rng.normal(0, cfg.position_noise_m, size=w.shape)
+    if norm.frame == "relative" and cfg.position_scale_jitter > 0:
+        s = 1.0 + rng.uniform(-cfg.position_scale_jitter, cfg.position_scale_jitter, size=(len(w), 1, 1))
+        w = w[:, :1] + (w - w[:, :1]) * s
+    return w
+
+
+@torch.no_grad()
+def train_accuracy(net: DeepSeqNet, desc: np.ndarray, positions: np.ndarray | None,
+                   norm: PositionNormalizer | None, ds: int, dev: torch.device) -> float:
+    """Exact-place top-1 accuracy on the clean reference windows (B, stride 1)."""
+    from loop_closure.deepseqslam.windows import window_indices
+
+    net.eval()
+    n = len(desc)
+    hits = 0
+    for a in range(0, n, 1024):
+        idx = window_indices(n, ds, np.arange(a, min(n, a + 1024)))
+        x = build_inputs(desc[None], idx, None, None if positions is None else positions[idx], norm)
+        pred = net(torch.from_numpy(x).to(dev)).argmax(dim=1).cpu().numpy()
+        hits += int((pred == idx[:, -1]).sum())
+    return hits / n

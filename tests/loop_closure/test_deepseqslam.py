@@ -1,0 +1,101 @@
+"""DeepSeqSLAM: learns a tiny traversal, save/load round trip, resumable training."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+torch.set_num_threads(1)  # tiny nets: extra threads only add contention on shared cores
+
+from loop_closure.base import PlaceRecognizer, QueryWindow  # noqa: E402
+from loop_closure.deepseqslam import DeepSeqSLAM  # noqa: E402
+
+
+def _traversal(n: int = 40, d: int = 24, seed: int = 0) -> np.ndarray:
+    """(n, d) descriptors of a route: a random walk, so neighbouring places look alike."""
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(size=(n, d)), axis=0).astype(np.float32)
+
+
+def _small(**kw) -> DeepSeqSLAM:
+    base = dict(ds=3, hidden=64, epochs=40, lr=1e-2, batch_size=16, whiten=None, seed=1)
+    return DeepSeqSLAM(**{**base, **kw})
+
+
+def test_overfits_tiny_traversal_to_full_train_accuracy():
+    desc = _traversal()
+    m = _small(epochs=80, hidden=128, imprint=False, integrator_init=0.0)  # plain cross-entropy
+    assert isinstance(m, PlaceRecognizer)
+    res = m.fit(desc)
+    assert res.train_accuracy == 1.0
+    top = m.match_topk(desc, k=3)
+    assert np.array_equal(top.idx[:, 0], np.arange(len(desc)))
+    scores = m.match(desc)
+    assert scores.shape == (len(desc), len(desc))
+    np.testing.assert_allclose(scores.sum(axis=1), 1.0, rtol=1e-4)  # softmax probabilities
+    match = m.query(QueryWindow(desc[10:13], None, 12))
+    assert (match.query_idx, match.ref_idx) == (12, 12) and 0 < match.score <= 1
+
+
+def test_imprinted_start_names_places_without_gradient_epochs():
+    desc = _traversal(60, 32)
+    m = DeepSeqSLAM(ds=4, hidden=128, whiten=None, seed=2)  # the default recipe: imprint, 0 epochs
+    assert m.settings.imprint and m.settings.epochs == 0
+    res = m.fit(desc)
+    assert res.train_accuracy == 1.0 and res.history == []
+    noisy = desc + np.random.default_rng(5).normal(0, 1.0, desc.shape).astype(np.float32)
+    top = m.match_topk(noisy, k=1)
+    assert np.mean(np.abs(top.idx[:, 0] - np.arange(60)) <= 1) >= 0.9
+    gps = DeepSeqSLAM(ds=2, position_frame="absolute")
+    assert not gps.settings.imprint and gps.settings.epochs == 30  # GPS modes: the paper's recipe
+
+
+def test_learns_with_relative_positions_and_is_translation_invariant():
+    desc = _traversal(30, 16)
+    rng = np.random.default_rng(3)
+    xy = np.cumsum(rng.normal(100, 30, size=(30, 2)), axis=0)
+    m = _small(position_frame="relative", epochs=30)
+    m.fit(desc, xy)
+    a = m.match(desc, xy)
+    b = m.match(desc, xy + np.array([5e4, -3e4]))
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    with pytest.raises(ValueError, match="positions"):
+        m.match(desc)
+
+
+def test_save_load_round_trip_gives_identical_scores(tmp_path):
+    desc = _traversal(30, 16)
+    m = _small(epochs=5, whiten=8)
+    m.fit(desc)
+    m.save(tmp_path / "m.pt")
+    m2 = DeepSeqSLAM.load(tmp_path / "m.pt")
+    assert m2.ds == m.ds and m2.settings.whiten == 8
+    q = desc + np.random.default_rng(0).normal(0, 0.5, desc.shape).astype(np.float32)
+    np.testing.assert_array_equal(m.match(q), m2.match(q))
+
+
+def test_training_resumes_from_checkpoint_and_matches_an_uninterrupted_run(tmp_path):
+    desc = _traversal(30, 16)
+    full = _small(epochs=4)
+    full.fit(desc)
+    first = _small(epochs=2, checkpoint_dir=tmp_path)
+    r1 = first.fit(desc)
+    assert r1.epochs == 2 and (tmp_path / "epoch_002.pt").exists() and (tmp_path / "last.pt").exists()
+    resumed = _small(epochs=4, checkpoint_dir=tmp_path, resume=True)
+    r2 = resumed.fit(desc)
+    assert r2.epochs == 4 and len(r2.history) == 4
+    assert r2.history[:2] == r1.history
+    for p, q in zip(full.net.parameters(), resumed.net.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
+def test_bad_inputs_are_clear_errors():
+    m = _small()
+    with pytest.raises(RuntimeError, match="fit"):
+        m.match(_traversal())
+    with pytest.raises(ValueError, match="positions given"):
+        m.fit(_traversal(), np.zeros((40, 2)))
+    with pytest.raises(ValueError, match="augmented"):
+        m.fit(_traversal(), augmented=np.zeros((2, 5, 24), np.float32))

@@ -1,0 +1,96 @@
+"""Position input modes (slam.positions) and the window features DeepSeqSLAM builds from them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from loop_closure.deepseqslam.windows import PositionNormalizer, jittered_windows, relative_to_window, window_indices
+from slam.errors import ConfigError
+from slam.positions import make_positions, parse_mode, simulate_odometry
+
+
+def _track(n: int = 400, seed: int = 0) -> np.ndarray:
+    """(n, 2) a curvy route, ~240 m a step (Nordland's frame spacing)."""
+    rng = np.random.default_rng(seed)
+    heading = np.cumsum(rng.normal(0, 0.05, n))
+    step = rng.uniform(150, 300, n)
+    return np.cumsum(np.stack([step * np.cos(heading), step * np.sin(heading)], 1), axis=0)
+
+
+def _rotate(xy: np.ndarray, ang: float) -> np.ndarray:
+    c, s = np.cos(ang), np.sin(ang)
+    return xy @ np.array([[c, s], [-s, c]])
+
+
+def test_parse_mode():
+    assert parse_mode("gt") == ("gt", 0.0)
+    assert parse_mode("gps:20") == ("gps", 20.0)
+    assert parse_mode("none") == ("none", 0.0)
+    for bad in ("gps", "gps:x", "gps:-1", "lidar", "odometry:3"):
+        with pytest.raises(ConfigError):
+            parse_mode(bad)
+
+
+def test_gps_noise_has_the_requested_std_and_is_seeded():
+    xy = _track(5000)
+    p = make_positions("gps:20", xy=xy, seed=4)
+    err = p.positions - xy
+    assert p.frame == "absolute" and p.label == "gps:20"
+    assert abs(err.std() - 20.0) < 0.6 and abs(err.mean()) < 1.0
+    np.testing.assert_array_equal(p.positions, make_positions("gps:20", xy=xy, seed=4).positions)
+    assert not np.array_equal(p.positions, make_positions("gps:20", xy=xy, seed=5).positions)
+    np.testing.assert_array_equal(make_positions("gt", xy=xy).positions, xy)
+    assert make_positions("none", xy=xy).positions is None
+
+
+def test_odometry_never_leaks_absolute_position_or_heading():
+    xy = _track()
+    moved = _rotate(xy, 1.1) + np.array([3.0e5, -7.0e6])  # another place and orientation on earth
+    a = make_positions("odometry", xy=xy, seed=9)
+    b = make_positions("odometry", xy=moved, seed=9)
+    assert a.frame == "relative"
+    np.testing.assert_allclose(a.positions[0], 0.0)
+    # The dead-reckoned path depends only on relative motion: identical for the moved track.
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-6)
+    # And the features a recognizer sees are window-relative: invariant to any rigid motion.
+    norm = PositionNormalizer("relative", 1000.0)
+    idx = window_indices(len(xy), 10)
+    fa = norm(a.positions[idx])
+    fb = norm((_rotate(a.positions, -0.4) + 123.0)[idx])
+    np.testing.assert_allclose(fa, fb, atol=1e-6)
+    np.testing.assert_allclose(fa[:, 0], 0.0, atol=1e-9)  # every window starts at its origin
+
+
+def test_odometry_drifts_but_keeps_local_motion():
+    xy = _track(2000)
+    odo = simulate_odometry(xy, seed=1)
+    true_w = relative_to_window(xy[window_indices(len(xy), 10)])
+    odo_w = relative_to_window(odo[window_indices(len(xy), 10)])
+    local = np.abs(odo_w - true_w).max(axis=(1, 2))
+    # Over a window (~2 km) the error stays small against the window's extent...
+    assert np.median(local) < 0.05 * 2000
+    # ... but the full path drifts away from the truth (it is odometry, not GPS).
+    t_heading = np.arctan2(*(xy[1] - xy[0])[::-1])
+    aligned = _rotate(odo, -t_heading) + xy[0]
+    assert np.linalg.norm(aligned[-1] - xy[-1]) > 500.0
+
+
+def test_absolute_normalisation_scales_the_reference_to_plus_minus_scale():
+    xy = _track()
+    norm = PositionNormalizer("absolute", 1.0).fit(xy)
+    f = norm(xy[None])
+    np.testing.assert_allclose(f.min(axis=1), -1.0, atol=1e-6)
+    np.testing.assert_allclose(f.max(axis=1), 1.0, atol=1e-6)
+    back = PositionNormalizer.from_json(norm.to_json())
+    np.testing.assert_array_equal(back(xy[None]), f)
+
+
+def test_jittered_windows_end_at_the_target_and_go_back_in_time():
+    rng = np.random.default_rng(0)
+    end = rng.integers(20, 100, 500)
+    w = jittered_windows(end, 6, rng, 100, max_skip=1)
+    assert np.array_equal(w[:, -1], end)
+    assert np.all(np.diff(w, axis=1) >= 0) and np.all(np.diff(w, axis=1) <= 2)
+    assert np.any(np.diff(w, axis=1) != 1)
+    np.testing.assert_array_equal(jittered_windows(end, 6, rng, 100, 0), window_indices(100, 6, end))
