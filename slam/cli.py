@@ -10,7 +10,6 @@ import importlib
 import logging
 import sys
 
-import click
 import typer
 
 from slam.errors import SlamError
@@ -67,13 +66,20 @@ def main(argv: list[str] | None = None) -> int:
     debug = "--debug" in args
     try:
         app(args=args, prog_name="slam", standalone_mode=False)
-    except click.exceptions.Exit as exc:
+    # typer >= 0.22 vendors click (typer._click): its exceptions derive from typer's, not click's.
+    except typer.Exit as exc:
         return exc.exit_code
-    except click.exceptions.Abort:
+    except typer.Abort:
         print("slam: aborted", file=sys.stderr)
         return 130
-    except click.ClickException as exc:
-        exc.show()
+    except typer.TyperException as exc:  # usage errors: missing argument, unknown option or command
+        if debug:
+            raise
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `slam`: the help is already printed
+            return exc.exit_code
+        ctx = getattr(exc, "ctx", None)
+        where = ctx.command_path if ctx is not None else "slam"
+        print(f"slam: error: {exc.format_message()} (see `{where} --help`)", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("slam: interrupted; finished stages are kept and the next run resumes", file=sys.stderr)

@@ -232,4 +232,4 @@ register_loader(LoaderInfo("nordland", open_nordland, "Nordland railway, one sea
                            LAYOUT, URL))
 for _season in SEASONS:
     register_sequence(SequenceInfo(f"nordland-{_season}", "nordland", f"nordland/{_season}", _season,
-                                   reference="nordland-summer"))
+                                   reference=None if _season == "summer" else "nordland-summer"))
