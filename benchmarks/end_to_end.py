@@ -1,0 +1,66 @@
+"""End-to-end sessions: mapping + localization, cold (fresh results root) and warm (map reused).
+
+    python benchmarks/end_to_end.py --json                      # synthetic-night in synthetic-day
+    python benchmarks/end_to_end.py --query synthetic-snow --method deepseqslam --json
+    python benchmarks/end_to_end.py --frames 300 --json         # the short pair of the test suite
+
+Prints one JSON object per run: the metrics.json keys that matter plus wall times. Targets (the
+embedded default, 2 CPU cores): cold run within 180 s; fused ATE <= 0.5 x odometry-only ATE;
+relocalization recall >= 0.9 at precision >= 0.99 (a goal, reported, not asserted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+KEYS = ("ate_rmse_m", "ate_rmse_odometry_only_m", "reloc_recall", "reloc_precision", "pr_auc",
+        "time_to_first_reloc_frames", "frames", "seconds", "fps", "map_seconds", "total_seconds",
+        "place_recognition", "odometry", "descriptor", "ds", "position_input")
+
+
+def run(query: str, ref: str | None, method: str | None, frames: int | None, root: Path, label: str) -> dict:
+    from slam.pipeline import load_session_config, run_session
+    from slam.pipeline.presets import preset_for
+
+    name, preset = preset_for(query)
+    over: dict = {"output": {"root": str(root), "plots": False, "report": False}}
+    if method:
+        over["place_recognition"] = {"method": method}
+    if frames:
+        over["session"] = {"dataset_options": {"frames": frames}}
+    cfg = load_session_config(None, over, preset, name)
+    t0 = time.perf_counter()
+    res = run_session(query, ref, cfg, output=root / f"run-{label}")
+    out = {"run": label, "query": query, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
+    out.update({k: res.metrics.get(k) for k in KEYS})
+    a, b = out["ate_rmse_m"], out["ate_rmse_odometry_only_m"]
+    out["fused_over_odometry"] = None if a is None or not b else round(a / b, 4)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--query", default="synthetic-night")
+    ap.add_argument("--map", default=None)
+    ap.add_argument("--method", default=None, help="place recognition method (default: the preset's)")
+    ap.add_argument("--frames", type=int, default=None, help="use only the first N frames of both traversals")
+    ap.add_argument("--json", action="store_true", help="one JSON object per line")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="e2e-bench-") as tmp:
+        root = Path(tmp)
+        for label in ("cold", "warm"):
+            r = run(args.query, args.map, args.method, args.frames, root, label)
+            print(json.dumps(r) if args.json else "\n".join(f"{k:>28}: {v}" for k, v in r.items()) + "\n", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""`slam map` and `slam run`: the mapping and localization sessions (thin wrappers over
+``slam.pipeline``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from slam.commands.common import DataRootOption, console, metrics_table
+
+DEFAULT_QUERY = "synthetic-night"
+
+_KEY_ROWS = (
+    ("fused ATE RMSE, map frame [m]", "ate_rmse_m"),
+    ("odometry-only ATE RMSE (se3) [m]", "ate_rmse_odometry_only_m"),
+    ("reloc recall (5 m, 10 deg)", "reloc_recall"),
+    ("reloc precision (5 m, 10 deg)", "reloc_precision"),
+    ("time to first reloc [frames]", "time_to_first_reloc_frames"),
+    ("place matches PR-AUC", "pr_auc"),
+    ("frames", "frames"),
+    ("seconds", "seconds"),
+    ("fps", "fps"),
+)
+
+
+def _options(sequence: str, config: Optional[Path], odometry: Optional[str], place_recognition: Optional[str],
+             descriptor: Optional[str], ds: Optional[int]):
+    from slam.pipeline.presets import preset_for
+    from slam.pipeline.settings import load_session_config
+
+    overrides: dict = {}
+    if odometry:
+        overrides.setdefault("odometry", {})["source"] = odometry
+    if place_recognition:
+        overrides.setdefault("place_recognition", {})["method"] = place_recognition
+    if descriptor:
+        overrides.setdefault("descriptor", {})["name"] = descriptor
+    if ds is not None:
+        overrides.setdefault("place_recognition", {})["ds"] = ds
+    name, preset = preset_for(sequence)
+    return load_session_config(config, overrides, preset, name)
+
+
+class _RichProgress:
+    """rich progress bars, one per stage (the pipeline reports (stage, done, total))."""
+
+    def __init__(self, quiet: bool) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._p = Progress(TextColumn("{task.description:<28}"), BarColumn(), MofNCompleteColumn(),
+                           TimeElapsedColumn(), console=console(quiet), transient=False, disable=quiet)
+        self._tasks: dict[str, int] = {}
+
+    def __enter__(self) -> "_RichProgress":
+        self._p.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._p.stop()
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if stage not in self._tasks:
+            self._tasks[stage] = self._p.add_task(stage, total=max(total, 1))
+        self._p.update(self._tasks[stage], completed=done, total=max(total, 1))
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("map")
+    def map_cmd(
+        sequence: str = typer.Option(..., "--sequence", "-s", help="Reference traversal (name or LOADER:PATH)."),
+        odometry: Optional[str] = typer.Option(None, "--odometry", help="Odometry source (stereo, mono, rgbd, kiss-icp, colmap, dataset, gps)."),
+        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | single."),
+        descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor (see `slam vpr --help`)."),
+        ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
+        config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
+        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Map folder (default <results>/maps/<sequence>)."),
+        data_root: Optional[Path] = DataRootOption,
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
+    ) -> None:
+        """Mapping session: odometry (+GPS) -> pose graph with loop closures -> map; trains the recognizer."""
+        from slam.pipeline import build_map, default_map_dir
+
+        cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
+        map_dir = output or default_map_dir(cfg, sequence)
+        with _RichProgress(quiet) as prog:
+            res = build_map(sequence, cfg, map_dir, data_root=data_root, progress=prog)
+        c = console(quiet)
+        c.print(metrics_table(f"map of {sequence} -> {res.map_dir}", list(res.summary.items())))
+
+    @app.command("run")
+    def run_cmd(
+        sequence: str = typer.Option(DEFAULT_QUERY, "--sequence", "-s", help="Query traversal (name or LOADER:PATH)."),
+        map_ref: Optional[str] = typer.Option(None, "--map", "-m", help="Reference traversal of the map (default: the sequence's registered reference)."),
+        odometry: Optional[str] = typer.Option(None, "--odometry", help="Odometry source (stereo, mono, rgbd, kiss-icp, colmap, dataset, gps)."),
+        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | single."),
+        descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor."),
+        ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
+        config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
+        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Results folder (default results/<sequence>/<timestamp>)."),
+        data_root: Optional[Path] = DataRootOption,
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
+    ) -> None:
+        """Localization session of SEQUENCE in the map of --map (built first if missing)."""
+        from slam.pipeline import run_session
+
+        cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
+        with _RichProgress(quiet) as prog:
+            res = run_session(sequence, map_ref, cfg, output=output, data_root=data_root, progress=prog)
+        c = console(quiet)
+        rows = [(label, res.metrics.get(key)) for label, key in _KEY_ROWS]
+        c.print(metrics_table(f"{sequence} in the map of {res.reference}", rows))
+        c.print(f"results: {res.run_dir}  (report: {res.run_dir / 'report.html'})")

@@ -1,0 +1,152 @@
+"""The session's map on disk: the backend's map store (keyframes, poses, descriptors, thumbnails,
+place-model reference, point cloud) under ``<map_dir>/map/``, plus ``session_map.json`` with what
+the sessions need besides (which traversal it is, its data root and loader options, the ground
+plane axes, and, for evaluation only, the ground-truth alignment of the map frame)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from slam.datasets.base import Dataset
+from slam.errors import MapError
+from slam.fileio import atomic_write_json
+from slam.pipeline.settings import EffectiveConfig
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, int, int], None]
+META = "session_map.json"
+STORE = "map"
+
+
+def gt_alignment(poses: np.ndarray, ds: Dataset) -> np.ndarray | None:
+    """T_gt_map (4, 4): the rigid motion from the map frame to the reference's ground-truth frame
+    (Umeyama over the keyframe positions). Used ONLY to express ground truth in the map frame for
+    evaluation; the sessions never see it."""
+    from evo.core.geometry import umeyama_alignment
+
+    from slam.pipeline.adapters import per_frame_gt
+
+    gt = per_frame_gt(ds, len(poses))
+    if gt is None:
+        return None
+    ok = np.isfinite(gt[:, :3, 3]).all(axis=1)
+    if ok.sum() < 3:
+        return None
+    x, y = poses[ok, :3, 3].T, gt[ok, :3, 3].T
+    if np.linalg.norm(np.ptp(x, axis=1)) < 1.0:
+        return None
+    R, t, _ = umeyama_alignment(x, y, False)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path, cfg: EffectiveConfig,
+                     poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict],
+                     progress: ProgressFn | None = None) -> None:
+    from backend.map_store import MapData, PlaceModelRef, save_map
+    from backend.point_cloud import build_point_cloud
+    from slam.pipeline.mapping import dataset_options
+
+    thumbs = np.load(map_dir / "thumbnails.npy")
+    T_gt_map = gt_alignment(poses, ds)
+    cloud = None
+    cp = map_dir / "cloud_points.npy"
+    if cp.exists():
+        pts = np.load(cp)
+        have = np.nonzero(np.isfinite(pts).all(axis=2).any(axis=1))[0]
+        if len(have):
+            cloud = build_point_cloud([pts[k] for k in have], poses[have], voxel=0.5)
+    model_info = json.loads((map_dir / "model" / "place_model.json").read_text())
+    data = MapData(
+        ids=np.arange(len(poses)),
+        timestamps=np.asarray(ds.timestamps, dtype=np.float64),
+        poses=poses,
+        descriptors=D,
+        thumbnails=thumbs,
+        place_model=PlaceModelRef("../model/" + model_info.get("file", "place_model.json"), model_info),
+        metadata={"reference": reference, "loops": len(loops), "keyframes": "every reference frame"},
+        cloud=cloud,
+    )
+    save_map(map_dir / STORE, data)
+    atomic_write_json(map_dir / META, {
+        "format": "slam-session-map-v1",
+        "reference": reference,
+        "data_root": str(data_root),
+        "dataset_options": dataset_options(reference, cfg),
+        "axes": list(axes),
+        "frames": int(len(poses)),
+        "descriptor": cfg.slam.descriptor.name,
+        "descriptor_params": cfg.slam.descriptor.params,
+        "place_recognition": cfg.slam.place_recognition.method,
+        "ds": cfg.slam.place_recognition.ds,
+        "loops": len(loops),
+        "T_gt_map": None if T_gt_map is None else T_gt_map.tolist(),
+        "gt_poses": None if ds.gt is None else "ground truth of the reference, see gt_poses.npy",
+    })
+    from slam.pipeline.adapters import per_frame_gt
+
+    gt = per_frame_gt(ds, len(poses))
+    if gt is not None:
+        np.save(map_dir / "gt_poses.npy", gt)  # per keyframe, NaN where not covered
+
+
+@dataclass
+class SessionMap:
+    """A loaded map, ready for localization. poses: (N, 4, 4) map frame; descriptors: (N, D)."""
+
+    dir: Path
+    reference: str
+    data_root: Path
+    dataset_options: dict[str, Any]
+    poses: np.ndarray
+    descriptors: np.ndarray
+    thumbnails: np.ndarray | None
+    axes: tuple[int, int]
+    recognizer: Any
+    model_info: dict[str, Any]
+    T_gt_map: np.ndarray | None  # evaluation only
+    gt_poses: np.ndarray | None  # (N, 4, 4) reference ground truth in its own frame, evaluation only
+
+    def open_reference(self, cfg: EffectiveConfig) -> Dataset:
+        from slam.datasets.registry import open_sequence
+
+        return open_sequence(self.reference, self.data_root, **self.dataset_options)
+
+
+def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
+    from backend.errors import MapFormatError
+    from backend.map_store import load_map
+    from slam.pipeline.placemodel import load_place_model
+
+    meta_path = Path(map_dir) / META
+    if not meta_path.exists():
+        raise MapError(f"{map_dir}: not a finished map (no {META}); build it with `slam map --sequence REF`")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except ValueError as exc:
+        raise MapError(f"{meta_path}: unreadable ({exc})") from None
+    try:
+        data = load_map(Path(map_dir) / STORE)
+    except MapFormatError as exc:
+        raise MapError(str(exc)) from None
+    poses = np.asarray(data.poses, dtype=np.float64)
+    D = np.asarray(data.descriptors, dtype=np.float32)
+    from slam.pipeline.adapters import planar_positions
+
+    axes = (int(meta["axes"][0]), int(meta["axes"][1]))
+    rec, info = load_place_model(Path(map_dir) / "model", D, planar_positions(poses, axes))
+    gt_path = Path(map_dir) / "gt_poses.npy"
+    return SessionMap(
+        Path(map_dir), meta["reference"], Path(meta["data_root"]), meta.get("dataset_options") or {},
+        poses, D, getattr(data, "thumbnails", None), axes, rec, info,
+        None if meta.get("T_gt_map") is None else np.asarray(meta["T_gt_map"], dtype=np.float64),
+        np.load(gt_path) if gt_path.exists() else None,
+    )

@@ -1,0 +1,265 @@
+"""The mapping session: odometry (+ GPS) -> pose graph with in-session loop closures -> map.
+
+Stages (each resumable, see ``stages.py``), numbered as in the map folder's markers:
+  1-2. frames     one pass over the reference: odometry (``odometry.npz``), global descriptors
+                  (``descriptors.npy``) and thumbnails (``thumbnails.npy``) of every frame
+  3. loops        place recognition of the reference against itself (recent frames excluded),
+                  geometrically verified where the images allow (``loops.json``)
+  4. graph        pose graph: odometry + GPS + loop closures, batch-optimised (``graph_poses.npy``)
+  5. training     the place recognizer fitted on the map (DeepSeqSLAM trains, with checkpoints)
+  6. save         the map via backend.map_store (keyframes, poses, descriptors, thumbnails, model)
+Every reference frame is a keyframe: the recognizer names reference frames, and the map keeps the
+pose of each one (a few hundred to a few thousand frames, small enough).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from backend.types import NodeKey, PlaceConstraint, RobustKernel
+from slam.datasets.base import Dataset
+from slam.datasets.registry import data_root as resolve_root, open_sequence
+from slam.errors import MapError
+from slam.fileio import atomic_path, atomic_write_json
+from slam.pipeline.adapters import gps_by_frame, gps_measurement, planar_axes, planar_positions
+from slam.pipeline.framepass import run_frame_pass
+from slam.pipeline.odometry import OdometryChain
+from slam.pipeline.outputs import safe_name
+from slam.pipeline.recognition import make_descriptor
+from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.stages import StageStore, fingerprint
+from slam.pipeline.verify import Verifier
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, int, int], None]
+MAP_META = "session_map.json"
+
+
+@dataclass
+class MapBuildResult:
+    map_dir: Path
+    reference: str
+    stages_run: list[str]
+    seconds: float
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def default_map_dir(cfg: EffectiveConfig, reference: str) -> Path:
+    return Path(cfg.slam.output.root) / "maps" / safe_name(reference)
+
+
+def descriptor_key(cfg: EffectiveConfig) -> str:
+    return f"{cfg.slam.descriptor.name}-{fingerprint(cfg.slam.descriptor.params)}"
+
+
+def dataset_options(spec: str, cfg: EffectiveConfig) -> dict[str, Any]:
+    """Loader options: ``session.dataset_options``, and for the generated town no LiDAR scans
+    unless the odometry uses them (they cost render time and nothing else reads them)."""
+    from slam.datasets.registry import resolve_spec
+
+    opts = dict(cfg.session.dataset_options)
+    if resolve_spec(spec).loader.name == "synthetic" and cfg.slam.odometry.source != "kiss-icp":
+        opts.setdefault("lidar", False)
+    return opts
+
+
+def open_dataset(spec: str, data_root: Path | None, cfg: EffectiveConfig) -> Dataset:
+    return open_sequence(spec, data_root, **dataset_options(spec, cfg))
+
+
+def _align_to_gps(chain_poses: np.ndarray, ds: Dataset) -> np.ndarray:
+    """Initial map-frame poses: the odometry chain rigidly aligned (Umeyama) to the GPS fixes, so
+    the batch solve starts near the answer. (N, 4, 4); unchanged without >= 3 spread-out fixes."""
+    from evo.core.geometry import umeyama_alignment
+
+    fixes = gps_by_frame(ds)
+    idx = [k for k in sorted(fixes) if k < len(chain_poses)]
+    pos = [np.asarray(fixes[k].position, dtype=np.float64) for k in idx]
+    if len(idx) < 3:
+        return chain_poses
+    x = chain_poses[idx, :3, 3].T
+    y = np.array(pos).T
+    if np.ptp(x, axis=1).max() < 1.0:
+        return chain_poses
+    R, t, _ = umeyama_alignment(x, y, False)
+    A = np.eye(4)
+    A[:3, :3], A[:3, 3] = R, t
+    return A @ chain_poses
+
+
+class MapBuilder:
+    """Runs the stages for one reference traversal into ``map_dir``."""
+
+    def __init__(self, reference: str, cfg: EffectiveConfig, map_dir: Path, data_root: Path | None,
+                 progress: ProgressFn | None = None) -> None:
+        self.reference = reference
+        self.cfg = cfg
+        self.dir = Path(map_dir)
+        self.data_root = data_root
+        self.progress = progress
+        self.stages = StageStore(self.dir)
+        self.ran: list[str] = []
+        self.ds = open_dataset(reference, data_root, cfg)
+        self.n = len(self.ds)
+        if self.n < 2:
+            raise MapError(f"{reference}: a map needs at least 2 frames, the traversal has {self.n}")
+        c = cfg.slam
+        self.fp_odo = fingerprint(reference, dataset_options(reference, cfg), c.odometry.source, c.odometry.params, self.n)
+        self.fp_desc = fingerprint(reference, dataset_options(reference, cfg), descriptor_key(cfg), self.n)
+        s = cfg.session
+        self.fp_loops = fingerprint(self.fp_odo, self.fp_desc, s.loop_method, s.loop_exclude_frames, s.loop_min_score,
+                                    s.loop_max_per_frame, s.verify, s.consistency_window)
+        self.fp_graph = fingerprint(self.fp_loops, c.backend.__dict__, s.fallback_rot_sigma_rad, s.fallback_trans_sigma_m)
+        pr = c.place_recognition
+        self.fp_train = fingerprint(self.fp_graph, pr.method, pr.ds, pr.params, c.training.__dict__)
+
+    def _p(self, stage: str, done: int, total: int) -> None:
+        if self.progress is not None:
+            self.progress(stage, done, total)
+
+    # 1-2. one pass over the frames: odometry, descriptors, thumbnails -----------------------
+    def frames(self) -> tuple[OdometryChain, np.ndarray]:
+        fp = fingerprint(self.fp_odo, self.fp_desc)
+        paths = [self.dir / "odometry.npz", self.dir / "descriptors.npy", self.dir / "thumbnails.npy",
+                 self.dir / "cloud_points.npy"]
+        if self.stages.done("frames", fp) and all(p.exists() for p in paths):
+            self._p("map: odometry + descriptors", self.n, self.n)
+            return OdometryChain.load(paths[0]), np.load(paths[1])
+        c, d = self.cfg.slam.odometry, self.cfg.slam.descriptor
+        # chunks of the pass are kept (per fingerprint) so an interrupted pass resumes
+        res = run_frame_pass(self.ds, c.source, c.params, make_descriptor(d.name, d.params),
+                             self.dir / "frames" / fp, self._p, "map: odometry + descriptors")
+        res.chain.save(paths[0])
+        for path, arr in ((paths[1], res.descriptors), (paths[2], res.thumbnails), (paths[3], res.cloud)):
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, arr)
+        self.stages.mark("frames", fp, failed_steps=int((~res.chain.ok).sum()), dim=int(res.descriptors.shape[1]))
+        import shutil
+
+        shutil.rmtree(self.dir / "frames", ignore_errors=True)  # the whole pass is saved now
+        self.ran.append("frames")
+        return res.chain, res.descriptors
+
+    # 3. in-session loop closures ---------------------------------------------------------------
+    def loops(self, chain: OdometryChain, D: np.ndarray) -> list[dict]:
+        from slam.pipeline.loops import find_loop_closures
+
+        path = self.dir / "loops.json"
+        if self.stages.done("loops", self.fp_loops) and path.exists():
+            import json
+
+            self._p("map: loop closures", 1, 1)
+            return json.loads(path.read_text())["loops"]
+        verifier = Verifier.for_dataset(self.ds, self.cfg) if self.cfg.session.verify else None
+        loops = find_loop_closures(self.ds, chain, D, self.cfg, verifier, self._p)
+        atomic_write_json(path, {"loops": loops})
+        self.stages.mark("loops", self.fp_loops, count=len(loops))
+        self.ran.append("loops")
+        return loops
+
+    # 4. pose graph -----------------------------------------------------------------------------
+    def graph(self, chain: OdometryChain, loops: list[dict]) -> np.ndarray:
+        path = self.dir / "graph_poses.npy"
+        if self.stages.done("graph", self.fp_graph) and path.exists():
+            self._p("map: pose graph", 1, 1)
+            return np.load(path)
+        from backend.graph import PoseGraph
+        from backend.types import PoseGraphParams
+
+        b = self.cfg.slam.backend
+        params = PoseGraphParams(**{k: v for k, v in b.params.items() if k in PoseGraphParams.__dataclass_fields__})
+        g = PoseGraph(params)
+        fixes = gps_by_frame(self.ds)
+        has_gps = bool(fixes)
+        init = _align_to_gps(chain.poses(), self.ds) if has_gps else chain.poses()
+        fallback = _fallback_info(self.cfg)
+        g.add_node(NodeKey(0, 0), init[0])
+        for k in range(1, self.n):
+            info = chain.information[k] if chain.ok[k] and np.any(chain.information[k]) else fallback
+            g.add_node(NodeKey(0, k), init[k])
+            g.add_odometry(NodeKey(0, k - 1), NodeKey(0, k), chain.rel[k], info)
+        n_gps = 0
+        for k, fix in sorted(fixes.items()):
+            g.add_gps(gps_measurement(0, k, fix, b.gps_sigma_m))
+            n_gps += 1
+        for lc in loops:
+            T = None if lc.get("T_i_j") is None else np.asarray(lc["T_i_j"], dtype=np.float64)
+            g.add_place_constraint(PlaceConstraint(
+                NodeKey(0, int(lc["i"])), NodeKey(0, int(lc["j"])), T,
+                _verified_info(self.cfg), b.place_position_sigma_m, RobustKernel(b.kernel), b.kernel_param, float(lc["score"])))
+        self._p("map: pose graph", 0, 1)
+        g.update()
+        # LM with the robust kernels (GNC cannot clone the custom position-only factors, see report)
+        stats = g.optimize_batch("lm")
+        poses = g.trajectory(0).poses
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, poses)
+        self.stages.mark("graph", self.fp_graph, gps=n_gps, loops=len(loops), outliers=len(stats.outliers),
+                         final_error=stats.final_error)
+        self._p("map: pose graph", 1, 1)
+        self.ran.append("graph")
+        return poses
+
+    # 5. recognizer -----------------------------------------------------------------------------
+    def train(self, D: np.ndarray, poses: np.ndarray, axes: tuple[int, int]) -> Path:
+        from slam.pipeline.placemodel import fit_place_model
+
+        model_dir = self.dir / "model"
+        if self.stages.done("training", self.fp_train) and model_dir.exists():
+            self._p("map: training", 1, 1)
+            return model_dir
+        fit_place_model(self.cfg, D, planar_positions(poses, axes), model_dir, self._p, "map: training")
+        self.stages.mark("training", self.fp_train)
+        self.ran.append("training")
+        return model_dir
+
+    # 6. save -----------------------------------------------------------------------------------
+    def save(self, poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict]) -> None:
+        from slam.pipeline.mapfile import save_session_map
+
+        fp = fingerprint(self.fp_train, self.fp_desc)
+        if self.stages.done("save", fp) and (self.dir / MAP_META).exists():
+            return
+        root = resolve_root(self.data_root)
+        save_session_map(self.dir, self.ds, self.reference, root.resolve(), self.cfg, poses, D, axes, loops, self._p)
+        self.stages.mark("save", fp)
+        self.ran.append("save")
+
+    def run(self) -> MapBuildResult:
+        t0 = time.perf_counter()
+        chain, D = self.frames()
+        loops = self.loops(chain, D)
+        poses = self.graph(chain, loops)
+        axes = planar_axes(poses[:, :3, 3])
+        self.train(D, poses, axes)
+        self.save(poses, D, axes, loops)
+        summary = {"frames": self.n, "loop closures": len(loops), "stages run": ", ".join(self.ran) or "none (resumed)",
+                   "seconds": round(time.perf_counter() - t0, 2)}
+        return MapBuildResult(self.dir, self.reference, self.ran, time.perf_counter() - t0, summary)
+
+
+def _fallback_info(cfg: EffectiveConfig) -> np.ndarray:
+    s = cfg.session
+    return np.diag([s.fallback_rot_sigma_rad**-2] * 3 + [s.fallback_trans_sigma_m**-2] * 3)
+
+
+def _verified_info(cfg: EffectiveConfig) -> np.ndarray:
+    s = cfg.session
+    return np.diag([np.radians(s.verified_sigma_deg) ** -2] * 3 + [s.verified_sigma_m**-2] * 3)
+
+
+def build_map(reference: str, cfg: EffectiveConfig, map_dir: Path | None = None, data_root: Path | None = None,
+              progress: ProgressFn | None = None) -> MapBuildResult:
+    """Build (or resume building) the map of ``reference`` in ``map_dir``."""
+    map_dir = Path(map_dir) if map_dir is not None else default_map_dir(cfg, reference)
+    map_dir.mkdir(parents=True, exist_ok=True)
+    return MapBuilder(reference, cfg, map_dir, data_root, progress).run()

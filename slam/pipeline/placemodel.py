@@ -1,0 +1,93 @@
+"""The map's place model: fitting the configured recognizer on the reference, saving, loading.
+
+DeepSeqSLAM trains (with a checkpoint every epoch in ``model/checkpoints/``, resumed after an
+interruption) and is saved to ``model/deepseqslam.pt``; the other methods have no weights and are
+re-fitted from the map's descriptors when loaded (milliseconds).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from slam.errors import ConfigError, MapError
+from slam.fileio import atomic_write_json
+from slam.pipeline.recognition import make_recognizer
+from slam.pipeline.settings import EffectiveConfig
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, int, int], None]
+MODEL_FILE = "deepseqslam.pt"
+INFO_FILE = "place_model.json"
+
+
+def position_frame(mode: str) -> str | None:
+    """How a recognizer uses the positions of ``place_recognition.positions``."""
+    from slam.positions import parse_mode
+
+    name, _ = parse_mode(mode)
+    return {"gt": "absolute", "gps": "absolute", "odometry": "relative", "none": None}[name]
+
+
+def deepseqslam_kwargs(cfg: EffectiveConfig) -> dict[str, Any]:
+    pr, tr = cfg.slam.place_recognition, cfg.slam.training
+    kw: dict[str, Any] = {"epochs": tr.epochs, "lr": tr.lr, "batch_size": tr.batch_size, "seed": tr.seed,
+                          "device": tr.device, "position_frame": position_frame(pr.positions)}
+    kw.update(tr.params)
+    kw.update(pr.params)
+    return kw
+
+
+def fit_place_model(cfg: EffectiveConfig, descriptors: np.ndarray, positions: np.ndarray | None, model_dir: Path,
+                    progress: ProgressFn | None = None, stage: str = "training") -> dict[str, Any]:
+    """Fit the recognizer of ``place_recognition.method`` on the reference (N, D) descriptors and
+    (N, 2) positions (metres, map frame); returns what ``place_model.json`` records."""
+    pr = cfg.slam.place_recognition
+    model_dir.mkdir(parents=True, exist_ok=True)
+    info: dict[str, Any] = {"method": pr.method, "ds": pr.ds, "positions": pr.positions, "params": pr.params}
+    if progress is not None:
+        progress(stage, 0, 1)
+    if pr.method == "deepseqslam":
+        from loop_closure.deepseqslam import DeepSeqSLAM
+
+        try:
+            rec = DeepSeqSLAM(ds=pr.ds, checkpoint_dir=model_dir / "checkpoints", resume=True, **deepseqslam_kwargs(cfg))
+        except TypeError as exc:
+            raise ConfigError(f"deepseqslam parameters (training.params / place_recognition.params): {exc}") from None
+        pos = positions if rec.settings.position_frame is not None else None
+        result = rec.fit(descriptors, pos)
+        rec.save(model_dir / MODEL_FILE)
+        info["file"] = MODEL_FILE
+        info["train"] = {k: v for k, v in getattr(result, "__dict__", {}).items() if isinstance(v, (int, float, str))}
+    else:
+        make_recognizer(pr.method, pr.ds, pr.params).fit(descriptors, None)  # validates the parameters
+    atomic_write_json(model_dir / INFO_FILE, info)
+    if progress is not None:
+        progress(stage, 1, 1)
+    return info
+
+
+def load_place_model(model_dir: Path, descriptors: np.ndarray, positions: np.ndarray | None):
+    """The fitted recognizer of a map (DeepSeqSLAM from its file; others re-fitted)."""
+    p = Path(model_dir) / INFO_FILE
+    if not p.exists():
+        raise MapError(f"{model_dir}: no {INFO_FILE}; the map's training stage did not finish (rerun `slam map`)")
+    info = json.loads(p.read_text())
+    if info["method"] == "deepseqslam":
+        from loop_closure.deepseqslam import DeepSeqSLAM
+
+        f = Path(model_dir) / info.get("file", MODEL_FILE)
+        if not f.exists():
+            raise MapError(f"{f}: the trained DeepSeqSLAM model is missing (rerun `slam map`)")
+        try:
+            return DeepSeqSLAM.load(f), info
+        except ValueError as exc:
+            raise MapError(str(exc)) from None
+    rec = make_recognizer(info["method"], int(info["ds"]), info.get("params") or {})
+    rec.fit(descriptors, None)
+    return rec, info

@@ -1,0 +1,69 @@
+"""Consistency of place matches with odometry: the test that (re)localizes a lost session.
+
+A run of W place matches (query frame k -> reference place r_k) is consistent when one rigid
+motion T_map_session maps the odometry positions of the query frames onto the map positions of
+their places (rms residual below a threshold). That motion is also the first estimate of the
+session's anchor. Rotation: the query body is assumed roughly aligned with the reference body at
+the same place (same vehicle, same lane direction), which fixes the up axis; the in-plane rotation
+and the translation come from a 2-D Umeyama fit in the map's ground plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class AnchorFit:
+    """T_map_session (4, 4) and the rms residual (m) of the fit over ``n`` matches."""
+
+    T_map_session: np.ndarray
+    rms_m: float
+    n: int
+    span_m: float
+
+
+def plane_rotation(R2: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
+    """(3, 3) rotation acting as the 2-D rotation R2 in the plane of ``axes`` (identity on the third)."""
+    R = np.eye(3)
+    R[np.ix_(list(axes), list(axes))] = R2
+    return R
+
+
+def fit_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tuple[int, int]) -> AnchorFit:
+    """Fit T_map_session from matched pairs.
+
+    local_poses: (W, 4, 4) query poses in the session frame (odometry chain), oldest first;
+    ref_poses: (W, 4, 4) map poses of the matched reference places.
+    """
+    from evo.core.geometry import umeyama_alignment
+
+    W = len(local_poses)
+    # 1. rotation guess from the newest pair: the bodies are aligned at the same place
+    R0 = ref_poses[-1, :3, :3] @ local_poses[-1, :3, :3].T
+    p = (R0 @ local_poses[:, :3, 3].T).T  # (W, 3) session positions, rotated
+    q = ref_poses[:, :3, 3]
+    a, b = axes
+    src, dst = p[:, [a, b]].T, q[:, [a, b]].T
+    span = float(np.linalg.norm(np.ptp(src, axis=1)))
+    # 2. in-plane rotation + translation (2-D Umeyama; needs a path that is not a single point)
+    from evo.core.geometry import GeometryException
+
+    R2, t2 = np.eye(2), (dst - src).mean(axis=1)
+    if W >= 2 and span > 1e-6:
+        try:
+            R2, t2, _ = umeyama_alignment(src, dst, False)
+        except GeometryException:  # a straight path: keep the body-alignment rotation R0
+            pass
+    R = plane_rotation(R2, axes) @ R0
+    third = 3 - a - b
+    t = np.zeros(3)
+    t[[a, b]] = t2
+    t[third] = float(np.mean(q[:, third] - (plane_rotation(R2, axes) @ p.T).T[:, third]))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    pred = (T[:3, :3] @ local_poses[:, :3, 3].T).T + T[:3, 3]
+    rms = float(np.sqrt(np.mean(np.sum((pred[:, [a, b]] - q[:, [a, b]]) ** 2, axis=1))))
+    return AnchorFit(T, rms, W, span)

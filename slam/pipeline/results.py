@@ -1,0 +1,166 @@
+"""Evaluating a localization session against ground truth and writing its results folder.
+
+Frames: ground truth is expressed in the map frame with the map's T_gt_map (fitted on the
+reference only, see mapfile.gt_alignment), so the fused trajectory is scored with NO alignment: it
+is a localization in the map frame. The odometry chain alone has no map frame: it is scored after
+an se3 alignment to the query's ground truth (the best case for it), and says so.
+Place matches are correct when the two frames' ground-truth positions are within
+``session.place_tolerance_m`` (Nordland, frame-aligned: within +-(ds + 10) frames, the paper's rule).
+Query and reference ground truth must share one world frame (one route, one survey).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from slam.datasets.registry import resolve_spec
+from slam.errors import TrajectoryError
+from slam.geometry import Trajectory, inverse
+from slam.pipeline.settings import EffectiveConfig
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SessionEvaluation:
+    """Arrays behind the plots (None where there is no ground truth)."""
+
+    gt_map: np.ndarray | None = None  # (M, 4, 4) query ground truth in the map frame
+    fused: np.ndarray | None = None  # (M, 4, 4) smoothed fused poses (NaN: never localized)
+    fused_err: np.ndarray | None = None  # (M,) m
+    odo_aligned: np.ndarray | None = None  # (M, 4, 4) odometry chain, se3-aligned, in the map frame
+    odo_err: np.ndarray | None = None
+    pr: Any = None  # slam.evaluation.place.PRCurve
+    gt_ref_idx: np.ndarray | None = None  # (M,) true reference place of each query
+    checks: list[tuple[str, bool]] = field(default_factory=list)
+
+
+def _frame_aligned(query: str, reference: str) -> bool:
+    try:
+        return resolve_spec(query).loader.name == "nordland" and resolve_spec(reference).loader.name == "nordland"
+    except Exception:  # noqa: BLE001 - only decides the tolerance rule
+        return False
+
+
+def _finite(P: np.ndarray) -> np.ndarray:
+    return np.all(np.isfinite(P.reshape(len(P), -1)), axis=1)
+
+
+def _ate(est: np.ndarray, gt: np.ndarray, ts: np.ndarray, align: str):
+    """ATE over the frames where both the estimate and the ground truth exist."""
+    from slam.evaluation.trajectory import evaluate_trajectory
+
+    ok = _finite(est)
+    both = ok & _finite(gt)
+    if both.sum() < 3:
+        return None, ok
+    try:
+        return evaluate_trajectory(Trajectory(ts[both], est[both]), Trajectory(ts[both], gt[both]), align,
+                                   max_diff=1e-6), ok
+    except TrajectoryError as exc:
+        log.warning("no ATE (%s): %s", align, exc)
+        return None, ok
+
+
+def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: SessionEvaluation) -> dict[str, Any]:
+    from slam.evaluation.place import auc_all_queries, correct_by_frames, pr_curve, tolerance_frames
+
+    recs = trace.records
+    if not recs:
+        return {"pr_auc": None}
+    ref_idx = np.array([r.ref_idx for r in recs])
+    conf = np.array([r.score for r in recs], dtype=np.float64)
+    qidx = np.array([r.query_idx for r in recs])
+    out: dict[str, Any] = {}
+    if _frame_aligned(query, reference):
+        tol = tolerance_frames(int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)))
+        gt_idx = np.where(qidx < len(smap.poses), qidx, -1)
+        correct = correct_by_frames(ref_idx, gt_idx, tol)
+        ev.gt_ref_idx = np.where(np.arange(frames) < len(smap.poses), np.arange(frames), -1)
+        out["place_tolerance"] = f"+-{tol} frames (frame-aligned traversals)"
+        dist = np.full(len(recs), np.nan)
+    elif query_gt is not None and smap.gt_poses is not None:
+        from slam.evaluation.place import gt_index_from_positions
+
+        qpos = query_gt[qidx, :3, 3]
+        rpos = smap.gt_poses[:, :3, 3]
+        dist = np.linalg.norm(rpos[ref_idx] - qpos, axis=1)
+        with np.errstate(invalid="ignore"):
+            correct = dist <= cfg.session.place_tolerance_m  # NaN (no ground truth): not correct
+        rok = np.isfinite(rpos).all(axis=1)
+        qok = np.isfinite(query_gt[:frames, :3, 3]).all(axis=1)
+        ev.gt_ref_idx = np.full(frames, -1)
+        if rok.any() and qok.any():
+            ev.gt_ref_idx[qok] = np.nonzero(rok)[0][gt_index_from_positions(query_gt[:frames][qok, :3, 3], rpos[rok])]
+        out["place_tolerance"] = f"{cfg.session.place_tolerance_m:g} m between the frames' ground truths"
+    else:
+        return {"pr_auc": None, "place_tolerance": "no ground truth"}
+    for r, c, d in zip(recs, correct, dist):
+        r.correct, r.gt_distance_m = bool(c), float(d)
+    ev.pr = pr_curve(conf, correct, n_queries=frames)
+    acc = np.array([r.accepted for r in recs])
+    out.update({
+        "pr_auc": auc_all_queries(conf, correct, n_queries=frames),
+        "place_recall_at_1": float(correct.sum() / frames),
+        "place_matches": int(len(recs)),
+        "accepted_matches": int(acc.sum()),
+        "accepted_matches_precision": float(correct[acc].mean()) if acc.any() else None,
+        "verified_matches": int(sum(r.verified for r in recs)),
+    })
+    return out
+
+
+def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, loc, frames: int) -> tuple[dict, SessionEvaluation]:
+    from slam.evaluation.reloc import evaluate_relocalization
+
+    ev = SessionEvaluation()
+    m: dict[str, Any] = {}
+    ts = trace.timestamps
+    ev.fused = loc.final_poses()
+    from slam.pipeline.adapters import per_frame_gt
+
+    query_gt = per_frame_gt(query_ds, frames)
+    m["relocalizations"] = loc.stats.relocalizations
+    m["tracking_losses"] = loc.stats.losses
+    m["events"] = loc.stats.events[:50]
+    if query_gt is not None and smap.T_gt_map is not None:
+        ev.gt_map = inverse(smap.T_gt_map) @ query_gt
+        fused_none, ok = _ate(ev.fused, ev.gt_map, ts, "none")
+        fused_se3, _ = _ate(ev.fused, ev.gt_map, ts, "se3")
+        m["ate_rmse_m"] = None if fused_none is None else fused_none.metrics.ate_rmse_m
+        m["ate_align"] = "none (map frame; ground truth expressed in it with the map's T_gt_map)"
+        m["ate_rmse_se3_m"] = None if fused_se3 is None else fused_se3.metrics.ate_rmse_m
+        m["ate_coverage"] = float(ok.mean())
+        ev.fused_err = np.linalg.norm(ev.fused[:, :3, 3] - ev.gt_map[:, :3, 3], axis=1)
+        claimed = trace.claimed
+        on = np.linalg.norm(trace.online[:, :3, 3] - ev.gt_map[:, :3, 3], axis=1)
+        m["ate_rmse_online_claimed_m"] = float(np.sqrt(np.mean(on[claimed] ** 2))) if claimed.any() else None
+        rl = evaluate_relocalization(trace.online, claimed, ev.gt_map)
+        m.update(rl.to_json())
+    else:
+        m.update({"ate_rmse_m": None, "reloc_recall": None, "reloc_precision": None, "time_to_first_reloc_frames": None,
+                  "ate_note": "no ground truth for the query or the map: trajectory and relocalization not scored"})
+    if query_gt is not None:
+        odo, _ = _ate(trace.local, query_gt, ts, "se3")
+        m["ate_rmse_odometry_only_m"] = None if odo is None else odo.metrics.ate_rmse_m
+        m["odometry_align"] = "se3 to the query ground truth (the odometry chain has no map frame)"
+        if odo is not None and ev.gt_map is not None:
+            # the aligned chain, shown in the map frame for the plots
+            ev.odo_aligned = inverse(smap.T_gt_map) @ odo.est_aligned.poses
+            ev.odo_err = odo.ate_errors
+    else:
+        m["ate_rmse_odometry_only_m"] = None
+    m.update(_place_eval(query, smap.reference, query_gt, smap, cfg, trace, frames, ev))
+    a, b = m.get("ate_rmse_m"), m.get("ate_rmse_odometry_only_m")
+    if a is not None and b is not None:
+        m["fused_vs_odometry_ate_ratio"] = a / b if b > 0 else None
+        ev.checks.append((f"fused ATE {a:.2f} m <= 0.5 x odometry-only ATE {b:.2f} m", a <= 0.5 * b))
+    if m.get("reloc_recall") is not None:
+        ev.checks.append((f"reloc recall {m['reloc_recall']:.3f} >= 0.9", m["reloc_recall"] >= 0.9))
+        ev.checks.append((f"reloc precision {m['reloc_precision']:.3f} >= 0.99", m["reloc_precision"] >= 0.99))
+    return m, ev

@@ -1,0 +1,176 @@
+"""`slam run`: a localization session of a query traversal in the map of a reference traversal.
+
+1. resolve the reference (``--map`` or the sequence's registered default) and open the query
+2. build the map if missing (or resume it), load it
+3. the per-frame loop: odometry, descriptor, place recognition, gating, iSAM2 (``localization.Localizer``)
+4. evaluate (``results.evaluate_session``) and write every output (``results.write_session``)
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from slam.datasets.registry import default_reference, resolve_spec
+from slam.errors import ConfigError
+from slam.pipeline.mapfile import load_session_map
+from slam.pipeline.mapping import build_map, default_map_dir, descriptor_key, open_dataset
+from slam.pipeline.outputs import make_run_dir, safe_name
+from slam.pipeline.settings import EffectiveConfig
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[str, int, int], None]
+
+
+@dataclass
+class SessionResult:
+    run_dir: Path
+    query: str
+    reference: str
+    map_dir: Path
+    metrics: dict[str, Any]
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def reference_for(query: str, map_ref: str | None) -> str:
+    """The map's reference traversal: ``--map``, else the registered default of the query."""
+    if map_ref:
+        return map_ref
+    ref = default_reference(query)
+    if ref is not None:
+        return ref
+    if ":" in query:
+        raise ConfigError(f"{query!r} is a LOADER:PATH traversal, which has no default map: give the reference "
+                          "with --map (e.g. --map nordland:../shared/data/nordland/summer)")
+    raise ConfigError(f"sequence {query!r} has no default reference map: give one with --map REF")
+
+
+@dataclass
+class LoopTrace:
+    """Per-frame products of the loop: (M,) arrays / lists."""
+
+    timestamps: np.ndarray
+    online: np.ndarray  # (M, 4, 4) online map-frame pose, NaN while lost
+    claimed: np.ndarray  # (M,) bool
+    local: np.ndarray  # (M, 4, 4) odometry chain
+    records: list
+    sigma: np.ndarray  # (M,) marginal position sigma of the online pose (inf while lost)
+    state: list  # (M,) (state, backend session) per frame
+    seconds: float
+
+
+def _query_positions(cfg: EffectiveConfig, query_ds) -> tuple[np.ndarray | None, str]:
+    """Absolute position input for gt/gps modes, and the label recorded in metrics.json."""
+    from slam.positions import make_positions, parse_mode
+
+    mode = cfg.slam.place_recognition.positions
+    name, _ = parse_mode(mode)
+    if cfg.slam.place_recognition.method != "deepseqslam":
+        return None, "none (the method uses no positions)"
+    if name in ("gt", "gps"):
+        pi = make_positions(mode, query_ds, seed=cfg.slam.training.seed + 1)
+        label = "gt: the query's ground truth (an upper bound, not a localization result)" if name == "gt" else \
+            f"{pi.label}: query ground truth + {pi.sigma:g} m noise"
+        return pi.positions, label
+    if name == "odometry":
+        return None, "odometry: the session's own estimate (map frame when tracking, odometry chain when lost), relative windows"
+    return None, "none"
+
+
+def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int) -> tuple[LoopTrace, Any]:
+    from slam.pipeline.adapters import place_image
+    from slam.pipeline.localization import Localizer, State
+    from slam.pipeline.odometry import OnlineOdometry
+    from slam.pipeline.verify import Verifier
+
+    pos_abs, _ = _query_positions(cfg, query_ds)
+    ref_ds = None
+    verifier = None
+    if cfg.session.verify:
+        verifier = Verifier.for_dataset(query_ds, cfg)
+        if verifier is not None:
+            ref_ds = smap.open_reference(cfg)
+    odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
+    loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
+                    (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs)
+    ts = np.asarray(query_ds.timestamps[:frames], dtype=np.float64)
+    online = np.full((frames, 4, 4), np.nan)
+    claimed = np.zeros(frames, bool)
+    sigma = np.full(frames, np.inf)
+    state = []
+    records = []
+    t0 = time.perf_counter()
+    for k in range(frames):
+        frame = query_ds[k]
+        step = odo.step(frame)
+        loc.set_frame(frame)
+        d = descriptor.compute(place_image(frame))
+        out = loc.step(k, ts[k], None if k == 0 else step, d)
+        if out.record is not None:
+            records.append(out.record)
+        if out.state is State.tracking and out.pose is not None:
+            online[k] = out.pose
+            claimed[k] = out.claimed
+        sigma[k] = out.sigma_m
+        state.append((out.state.value, out.session))
+        if progress is not None:
+            progress("localize", k + 1, frames)
+    seconds = time.perf_counter() - t0
+    trace = LoopTrace(ts, online, claimed, np.stack(loc.local), records, sigma, state, seconds)
+    return trace, loc
+
+
+def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: Path | None = None,
+                data_root: Path | None = None, progress: ProgressFn | None = None) -> SessionResult:
+    from slam.pipeline.recognition import make_descriptor
+    from slam.pipeline.outputs import write_session
+    from slam.pipeline.results import evaluate_session
+
+    t_start = time.perf_counter()
+    # 1. which map, and the query (opened first: a missing query is reported before any mapping)
+    reference = reference_for(query, map_ref)
+    resolve_spec(reference, data_root)  # an unknown reference name fails here, before mapping
+    query_ds = open_dataset(query, data_root, cfg)
+    # 2. the map (built or resumed)
+    map_dir = default_map_dir(cfg, reference)
+    mres = build_map(reference, cfg, map_dir, data_root, progress)
+    smap = load_session_map(map_dir, cfg)
+    t_map = time.perf_counter() - t_start
+    # 3. descriptors of the query (cached), then the loop
+    frames = len(query_ds) if cfg.session.max_frames is None else min(len(query_ds), cfg.session.max_frames)
+    if frames < 2:
+        raise ConfigError(f"{query}: a localization session needs at least 2 frames, got {frames}")
+    dc = cfg.slam.descriptor
+    desc = make_descriptor(dc.name, dc.params)
+    t_loc0 = time.perf_counter()
+    trace, loc = localize(query_ds, smap, cfg, desc, progress, frames)
+    loc_seconds = time.perf_counter() - t_loc0
+    # 4. results
+    run_dir = make_run_dir(cfg.slam.output.root, query, output)
+    cfg.save(run_dir / "config.yaml")
+    _, pos_label = _query_positions(cfg, query_ds)
+    metrics, ev = evaluate_session(query, query_ds, smap, cfg, trace, loc, frames)
+    metrics.update({
+        "frames": frames,
+        "seconds": round(loc_seconds, 3),
+        "fps": round(frames / max(loc_seconds, 1e-9), 3),
+        "map_seconds": round(t_map, 3),
+        "map_stages_run": mres.stages_run,
+        "total_seconds": round(time.perf_counter() - t_start, 3),
+        "position_input": pos_label,
+        "odometry": cfg.slam.odometry.source,
+        "place_recognition": cfg.slam.place_recognition.method,
+        "descriptor": cfg.slam.descriptor.name,
+        "ds": int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)),
+        "query": query,
+        "reference": reference,
+        "map_dir": str(map_dir.resolve()),
+    })
+    files = write_session(run_dir, query, reference, query_ds, smap, cfg, trace, loc, ev, metrics)
+    return SessionResult(run_dir, query, reference, map_dir, metrics, files)

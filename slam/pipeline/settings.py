@@ -1,0 +1,120 @@
+"""The session's own parameters (the ``session:`` section of a config file) beside ``SlamConfig``.
+
+``SlamConfig`` (slam/config.py) has one section per component; what only the sessions use (loop
+closure gating, relocalization state machine, evaluation tolerances) lives here, in the same YAML
+file under ``session:``, and is saved with the effective config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from slam.config import SlamConfig, apply_overrides, load_config, to_dict
+from slam.errors import ConfigError
+from slam.fileio import atomic_write_text
+
+
+@dataclass
+class SessionParams:
+    # --- mapping: in-session loop closures ---------------------------------------------------
+    loop_method: str = "single"  # recognizer that searches the reference against itself
+    loop_exclude_frames: int = 50  # ignore candidates this close in time (they are odometry's job)
+    loop_min_score: float = 0.0  # minimum recognizer confidence for a loop candidate
+    loop_max_per_frame: int = 1
+    # --- localization: gating of place matches -------------------------------------------------
+    consistency_window: int = 8  # consecutive matches that must agree with odometry to (re)localize
+    consistency_m: float = 2.0  # rms residual of those matches after a rigid fit to odometry
+    # while tracking, a match is accepted when its place lies within max(gate_m, gate_sigmas x the
+    # estimate's marginal position sigma) of the prediction: the gate widens with the drift
+    gate_m: float = 6.0
+    gate_sigmas: float = 3.0
+    # the backend's own chi2 test on top (none | chi2); off by default: with the backend of
+    # this checkout an incremental update after a chi2 flush can report an indeterminate system
+    place_gating: str = "none"
+    min_score: float | None = None  # confidence gate; None: place_recognition.min_score
+    # a weak pose prior at the anchoring frame: position-only matches along a straight road leave
+    # the roll about the road unobservable; this keeps the system well posed without pulling it
+    anchor_prior_rot_sigma_rad: float = 0.3
+    anchor_prior_trans_sigma_m: float = 10.0
+    # an unverified match says "the query is at reference place r": its position (backend's
+    # place_position_sigma_m) and, as "pose", also roughly its heading (same route, same direction;
+    # appearance changes with the viewing direction), which keeps the heading from drifting
+    appearance_constraint: str = "pose"  # pose | position
+    appearance_rot_sigma_deg: float = 15.0
+    verify_every: int = 5  # verify every n-th accepted match (each one loads the reference frame)
+    verify: bool = True  # geometric verification where images and calibration allow
+    verified_sigma_m: float = 0.5  # translation sigma of a verified relative-pose constraint
+    verified_sigma_deg: float = 3.0
+    # the system claims to be localized while tracking AND the marginal position sigma of the
+    # current frame (iSAM2) is below this: during long odometry-only stretches it stops claiming
+    claim_sigma_m: float = 4.0
+    # --- tracking loss --------------------------------------------------------------------------
+    lost_after_odometry_failures: int = 10  # consecutive failed odometry steps -> lost
+    lost_after_rejections: int = 15  # consecutive self-consistent matches the estimate contradicts -> lost
+    lost_after_distance_m: float = 200.0  # travelled without any accepted constraint -> lost
+    # the edge of a failed odometry step (the source's constant-velocity guess): about the motion
+    # of a car between two frames, so the attitude cannot wander across a tracking gap
+    fallback_rot_sigma_rad: float = 0.05
+    fallback_trans_sigma_m: float = 1.5
+    # --- evaluation -------------------------------------------------------------------------------
+    place_tolerance_m: float = 5.0  # a place match is correct when the frames' gt are this close
+    max_frames: int | None = None  # use only the first N query frames (quick looks)
+    dataset_options: dict[str, Any] = field(default_factory=dict)  # passed to both datasets' loaders
+    preset: str | None = None  # the named preset applied under the config file (slam.pipeline.presets)
+
+
+@dataclass
+class EffectiveConfig:
+    """What a session runs with: the components' config and the session's parameters."""
+
+    slam: SlamConfig
+    session: SessionParams
+
+    def to_yaml(self) -> str:
+        import yaml
+
+        return yaml.safe_dump({**to_dict(self.slam), "session": to_dict(self.session)}, sort_keys=False)
+
+    def save(self, path: Path | str) -> Path:
+        return atomic_write_text(path, self.to_yaml())
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def load_session_config(path: Path | str | None, overrides: dict[str, Any] | None = None,
+                        preset: dict[str, Any] | None = None, preset_name: str | None = None) -> EffectiveConfig:
+    """Defaults, then ``preset``, then the YAML file (component sections + ``session:``), then
+    ``overrides`` (the command-line flags)."""
+    import yaml
+
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except FileNotFoundError:
+            raise ConfigError(f"config file not found: {p}") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML ({exc})") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{p}: expected a mapping of sections, got {type(data).__name__}")
+    data = _merge(preset or {}, dict(data))
+    session = data.pop("session", {}) or {}
+    where = str(path) if path is not None else "config"
+    cfg = apply_overrides(SlamConfig(), data, where=where)
+    overrides = dict(overrides or {})
+    session = _merge(session, overrides.pop("session", {}) or {})
+    cfg = apply_overrides(cfg, overrides, where="command line")
+    params = apply_overrides(SessionParams(), session, where=f"{where}.session")
+    params.preset = preset_name
+    return EffectiveConfig(cfg, params)
+
+
+__all__ = ["EffectiveConfig", "SessionParams", "load_session_config", "load_config"]

@@ -1,0 +1,58 @@
+"""CLI behaviour of `slam map` / `slam run` that needs no heavy run."""
+
+import pytest
+
+from slam.cli import main
+from slam.errors import ConfigError
+from slam.pipeline import reference_for
+from slam.pipeline.settings import load_session_config
+
+
+def test_missing_robotcar_names_folder_and_source(tmp_path, capsys):
+    rc = main(["run", "--sequence", "robotcar-night", "--data-root", str(tmp_path), "--output", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert err.count("\n") == 1, err  # one line
+    assert str(tmp_path) in err and "robotcar" in err.lower()
+    assert "http" in err  # where RobotCar is published
+
+
+def test_loader_path_needs_map():
+    with pytest.raises(ConfigError, match="--map"):
+        reference_for("nordland:/data/nordland/winter", None)
+    assert reference_for("synthetic-snow", None) == "synthetic-day"
+    assert reference_for("nordland:/x/winter", "nordland:/x/summer") == "nordland:/x/summer"
+
+
+def test_config_sections_and_overrides(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("place_recognition: {ds: 4}\nsession: {gate_m: 7.5}\n")
+    cfg = load_session_config(p, {"odometry": {"source": "gps"}}, {"training": {"epochs": 3}}, "x")
+    assert cfg.slam.place_recognition.ds == 4 and cfg.session.gate_m == 7.5
+    assert cfg.slam.odometry.source == "gps" and cfg.slam.training.epochs == 3 and cfg.session.preset == "x"
+    assert "gate_m: 7.5" in cfg.to_yaml()
+    p.write_text("session: {no_such_key: 1}\n")
+    with pytest.raises(ConfigError, match="no_such_key"):
+        load_session_config(p)
+
+
+def test_robotcar_fixture_runs_end_to_end(tmp_path):
+    """`slam run --sequence robotcar-night` on the loaders' RobotCar-format fixture (a static
+    scene of a few frames: the session runs through and reports, it cannot relocalize)."""
+    import json
+    import shutil
+
+    fx = pytest.importorskip("datasets.fixtures_robotcar")  # tests/ is on sys.path (rootdir-relative packages)
+    root = tmp_path / "data" / "robotcar"
+    root.mkdir(parents=True)
+    night = fx.write_robotcar(root, n=12)
+    shutil.copytree(night, root / "2015-05-19-14-06-38")  # the day traversal: same format
+    out = tmp_path / "out"
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n")  # keep the map out of ./results
+    rc = main(["run", "--sequence", "robotcar-night", "--data-root", str(tmp_path / "data"), "--output", str(out),
+               "--quiet", "--odometry", "dataset", "--place-recognition", "seqslam", "--config", str(cfg)])
+    assert rc == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 12 and m["reference"] == "robotcar-day"
+    assert "reloc_recall" in m and "pr_auc" in m
