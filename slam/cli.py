@@ -48,13 +48,7 @@ def _root(
 
 def _register_commands() -> None:
     for mod in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name == mod:  # a command not built in this checkout; tests/test_cli.py lists them
-                continue
-            raise
-        module.register(app)
+        importlib.import_module(mod).register(app)
 
 
 _register_commands()
