@@ -13,8 +13,8 @@ import logging
 
 import numpy as np
 
-from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import (
+    StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
     PCAProjection,
     TopKMatches,
@@ -52,7 +52,7 @@ def delta_descriptors(descriptors: np.ndarray, window: int) -> np.ndarray:
     return d.astype(np.float32)
 
 
-class DeltaDescriptors:
+class DeltaDescriptors(StreamingRecognizer):
     """Delta Descriptors place recognizer (positions are ignored).
 
     ds: sequence length; window: delta window L (default ds, at least 2); sequential: also sum the
@@ -116,12 +116,3 @@ class DeltaDescriptors:
         """(M, D) query traversal -> top-k reference frames per query, streamed in blocks."""
         return collect_topk(self._blocks(descriptors), len(descriptors), k)
 
-    def query(self, window: QueryWindow) -> PlaceMatch:
-        """The window's own frames form the delta (frames before the window are not seen)."""
-        top = self.match_topk(window.descriptors, k=1)
-        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
-
-    def _require_fit(self) -> np.ndarray:
-        if self._ref is None:
-            raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
-        return self._ref

@@ -173,3 +173,23 @@ class PCAProjection:
     def apply(self, x: np.ndarray) -> np.ndarray:
         """(M, D) -> (M, d) float32."""
         return (np.asarray(x, dtype=np.float32) - self.mean) @ self.components.T
+
+
+class StreamingRecognizer:
+    """What the block-streaming baselines share: ``query`` through ``match_topk`` on the window,
+    and the fitted-reference check. Subclasses set ``name`` and fill ``self._ref`` in ``fit``."""
+
+    name = "recognizer"
+    _ref: np.ndarray | None = None
+
+    def query(self, window):
+        """Match the newest frame of one window (its ds frames form the sequence)."""
+        from loop_closure.base import PlaceMatch
+
+        top = self.match_topk(window.descriptors, k=1)
+        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
+
+    def _require_fit(self) -> np.ndarray:
+        if self._ref is None:
+            raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
+        return self._ref

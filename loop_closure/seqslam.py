@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import (
+    StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
     PCAProjection,
     TopKMatches,
@@ -103,7 +103,7 @@ def enhance_contrast(d: np.ndarray, window: int) -> np.ndarray:
     return out.astype(np.float32)
 
 
-class SeqSLAM:
+class SeqSLAM(StreamingRecognizer):
     """SeqSLAM place recognizer (positions are ignored).
 
     ds: frames in the query sequence (the window ends at the query frame, so it runs online).
@@ -223,12 +223,3 @@ class SeqSLAM:
         scores[~np.isfinite(scores)] = np.finfo(np.float32).min
         return TopKMatches(idx, scores, conf)
 
-    def query(self, window: QueryWindow) -> PlaceMatch:
-        """Match the newest frame of one window (its ds frames form the sequence)."""
-        top = self.match_topk(window.descriptors, k=1)
-        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
-
-    def _require_fit(self) -> np.ndarray:
-        if self._ref is None:
-            raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
-        return self._ref

@@ -8,6 +8,7 @@ import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import (
+    StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
     PCAProjection,
     TopKMatches,
@@ -20,7 +21,7 @@ from loop_closure.matching import (
 log = logging.getLogger(__name__)
 
 
-class SingleFrame:
+class SingleFrame(StreamingRecognizer):
     """Nearest reference frame by cosine similarity (the ds = 1 baseline; positions are ignored).
 
     Scores are cosine similarities in [-1, 1]; the confidence of a match is its similarity.
@@ -67,10 +68,6 @@ class SingleFrame:
         top = self.match_topk(window.descriptors[-1:], k=1)
         return PlaceMatch(window.query_idx, int(top.idx[0, 0]), float(top.confidence[0]))
 
-    def _require_fit(self) -> np.ndarray:
-        if self._ref is None:
-            raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
-        return self._ref
 
 
 def _as_2d(x: np.ndarray, what: str) -> np.ndarray:
