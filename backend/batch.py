@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 import time
 
+from backend.errors import BackendError
+
 from backend import factors as F
 from backend.types import BatchStats
 
@@ -41,6 +43,13 @@ def run_batch(graph, method: str = "lm") -> BatchStats:
         iterations = int(opt.iterations())
     else:
         # GNC needs the plain (non-robust) factors: it applies its own graduated TLS weights
+        custom = [r.kind for r in recs if isinstance(r.plain, gtsam.CustomFactor)]
+        if custom:
+            # GncLMOptimizer clones every factor and gtsam's Python CustomFactor has no clone().
+            raise BackendError(
+                f"GNC cannot optimise this graph: it holds {len(custom)} appearance-only (position) "
+                f"factors, which gtsam's GNC cannot copy; use optimize_batch('lm') (robust kernels)"
+            )
         plain_graph = gtsam.NonlinearFactorGraph()
         inliers = []
         for n, r in enumerate(recs):

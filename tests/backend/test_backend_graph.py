@@ -223,3 +223,17 @@ def test_underconstrained_graph_is_a_clear_backend_error():
     g.add_odometry(X(0), X(1), np.eye(4), ODO_INFO)
     with pytest.raises(BackendError, match="Indeterminate|prior"):
         g.update()
+
+
+def test_gnc_on_a_graph_with_appearance_only_factors_is_a_clear_error():
+    from backend.errors import BackendError
+
+    g = PoseGraph()
+    g.add_prior(X(0), np.eye(4), np.eye(6), fixed=True)
+    g.add_prior(X(1), make_pose([0, 0, 0.5], [6.0, 2.0, 0.0]), np.eye(6))
+    g.add_place_constraint(PlaceConstraint(X(0), X(1), None, position_sigma_m=0.1))
+    g.update()
+    with pytest.raises(BackendError, match="optimize_batch\\('lm'\\)"):
+        g.optimize_batch("gnc")
+    stats = g.optimize_batch("lm")  # the same graph still optimises with LM
+    assert stats.final_error <= stats.initial_error
