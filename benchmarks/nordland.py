@@ -34,10 +34,10 @@ DARK = 20.0  # mean grey level below which a frame is a tunnel frame
 # The DeepSeqSLAM training recipe (see the module docstring of loop_closure.deepseqslam.recognizer
 # and the ablation in the report); augment = augmented copies of the reference images.
 RECIPE = {"hidden": 512, "batch_size": 256, "lr": 2e-3, "whiten": "auto"}
-# Cross-entropy epochs: 0 for the imprinted recipe (positions none / odometry); the GPS modes train
-# as in the paper (random init), bounded to keep the grid within minutes on 2 shared cores.
-EPOCHS = {("absolute", 2): 8, ("absolute", 10): 4}
-AUGMENT = {"patchnorm": 8, "onnx": 0}  # ONNX on CPU runs ~50 images/s: no augmented copies by default
+# Cross-entropy epochs: the recognizer's default, 0 in every position mode (imprinted head; for
+# gt / gps the LSTM's cell inputs also start as soft position steps across the route, see
+# ``position_gain``). Measured on 1200 frames, gt, ds 2: 4 epochs after the imprint lowered AUC
+# 0.92 -> 0.89. --epochs overrides.
 
 
 def _image(frame) -> np.ndarray:
@@ -49,16 +49,6 @@ def descriptors(spec: str, dataset, n: int, cache: Path | None) -> np.ndarray:
 
     d = create_descriptor(spec)
     return compute_descriptors(d, lambda i: _image(dataset[i]), n, cache, f"nordland:{dataset.path.resolve()}")
-
-
-def augmented(spec: str, dataset, n: int, copies: int, seed: int = 0) -> np.ndarray | None:
-    """(copies, n, D) descriptors of photometrically augmented reference images (or None)."""
-    from loop_closure.deepseqslam.augment import augmented_descriptors
-    from loop_closure.descriptors import create_descriptor
-
-    if copies <= 0:
-        return None
-    return augmented_descriptors(create_descriptor(spec), [_image(dataset[i]) for i in range(n)], copies, seed)
 
 
 def evaluate(top, ds: int, keep: np.ndarray) -> dict:
@@ -75,7 +65,7 @@ def evaluate(top, ds: int, keep: np.ndarray) -> dict:
 def run(args) -> list[dict]:
     from slam.datasets.registry import open_sequence
     from slam.positions import make_positions
-    from slam.vpr_run import build_recognizer
+    from slam.vpr_run import build_recognizer, default_augment, reference_augmentation
 
     root = Path(args.data)
     ref, qry = open_sequence("nordland-summer", root), open_sequence("nordland-winter", root)
@@ -104,14 +94,15 @@ def run(args) -> list[dict]:
                     pq = make_positions(mode, qry, seed=2)  # another traversal: other noise
                     params = {}
                     if method == "deepseqslam":
-                        epochs = args.epochs if args.epochs is not None else EPOCHS.get((pr.frame, ds), 0)
-                        params = {**RECIPE, "epochs": epochs, "seed": args.seed}
+                        params = {**RECIPE, "seed": args.seed}
+                        if args.epochs is not None:
+                            params["epochs"] = args.epochs
                     rec = build_recognizer(method, ds, pr.frame, params)
                     fit_kw = {}
                     if method == "deepseqslam":
-                        copies = AUGMENT.get(kind, 0) if args.augment is None else args.augment
+                        copies = default_augment(spec) if args.augment is None else args.augment
                         if aug is None and copies > 0:
-                            aug = augmented(spec, ref, n, copies, args.seed)
+                            aug = reference_augmentation(ref, spec, None, n, copies, args.seed)
                         fit_kw = {"augmented": aug if copies > 0 else None}
                     t = time.perf_counter()
                     rec.fit(dr, None if pr.positions is None else pr.positions[:n], **fit_kw)
@@ -127,9 +118,9 @@ def run(args) -> list[dict]:
                         row["train_accuracy"] = round(rec.train_result.train_accuracy, 4)
                         row["augmented_copies"] = 0 if fit_kw["augmented"] is None else len(fit_kw["augmented"])
                         st = rec.settings
-                        row["recipe"] = {**params, "whiten": st.whiten, "imprint": st.imprint,
+                        row["recipe"] = {**params, "epochs": st.epochs, "whiten": st.whiten, "imprint": st.imprint,
                                          "integrator_init": st.integrator_init, "position_frame": pr.frame,
-                                         "position_scale": st.position_scale}
+                                         "position_scale": st.position_scale, "position_gain": st.position_gain}
                     rows.append(row)
                     print(json.dumps(row) if args.json else _line(row), flush=True)
     return rows
@@ -151,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--positions", default="gt,gps:20,odometry,none", type=lambda s: s.split(","),
                     help="DeepSeqSLAM position modes")
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
-    ap.add_argument("--epochs", type=int, default=None, help="DeepSeqSLAM cross-entropy epochs (default: 0 imprinted for none/odometry; 8 at ds 2, 4 at ds 10 for gt/gps)")
+    ap.add_argument("--epochs", type=int, default=None, help="DeepSeqSLAM cross-entropy epochs after the imprinted start (default 0 in every position mode)")
     ap.add_argument("--augment", type=int, default=None, help="augmented reference copies (default 8 patchnorm, 0 onnx)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tunnels", choices=("include", "exclude"), default="include")

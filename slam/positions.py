@@ -11,8 +11,9 @@
 - ``none``: no position input.
 
 Normalisation is the recognizer's job (``loop_closure.deepseqslam.windows``): absolute positions are
-min-max scaled to [-1, 1] with the reference's extent as in the paper, times 1000 as in the public
-code; relative windows are divided by 1 km. Positions here are metres, (N, 2) east/north.
+min-max scaled to [-1, 1] with the reference's extent as in the paper, times ``position_scale``
+(default 1; the public code's 1000 is available); relative windows are divided by 1 km. Positions
+here are metres, (N, 2) east/north.
 """
 
 from __future__ import annotations

@@ -31,6 +31,9 @@ log = logging.getLogger(__name__)
 
 METHODS = ("deepseqslam", "seqslam", "delta", "single")
 SCORE_MATRIX_MAX_CELLS = 25_000_000  # above this the PNG shows the matches only (no (M, N) matrix)
+# Augmented reference copies for DeepSeqSLAM by descriptor kind: cheap for patchnorm and measured
+# +0.07 AUC at ds=2 on Nordland; ONNX on CPU is ~50 images/s, so none by default.
+DEFAULT_AUGMENT = {"patchnorm": 8}
 
 
 @dataclass
@@ -54,6 +57,7 @@ class VprOptions:
     k: int = 10
     plots: bool = True
     seed: int = 0
+    augment: int | None = None  # DeepSeqSLAM: augmented reference copies; None: --param augment, else default_augment
 
 
 @dataclass
@@ -104,6 +108,29 @@ def _image(frame) -> np.ndarray:
     if frame.images:
         return next(iter(frame.images.values()))
     raise DatasetError(f"frame {frame.index} carries no image")
+
+
+def default_augment(descriptor: str) -> int:
+    """Default number of augmented reference copies for a descriptor spec (e.g. 8 for patchnorm)."""
+    return DEFAULT_AUGMENT.get(descriptor.partition(":")[0], 0)
+
+
+def reference_augmentation(dataset, descriptor: str, descriptor_params: dict[str, Any] | None, n: int,
+                           copies: int, seed: int = 0) -> np.ndarray | None:
+    """(copies, n, D) descriptors of photometrically augmented copies of the first n reference
+    images, for ``DeepSeqSLAM.fit(..., augmented=...)``; None when copies is 0."""
+    from loop_closure.deepseqslam.augment import augmented_descriptors
+    from loop_closure.descriptors import create_descriptor
+
+    if copies < 0:
+        raise ConfigError(f"augment: number of augmented copies must be >= 0, got {copies}")
+    if copies == 0:
+        return None
+    try:
+        desc = create_descriptor(descriptor, **(descriptor_params or {}))
+    except (ValueError, ImportError, FileNotFoundError) as exc:
+        raise ConfigError(f"--descriptor {descriptor}: {exc}") from None
+    return augmented_descriptors(desc, [_image(dataset[i]) for i in range(n)], copies, seed)
 
 
 def _dataset_key(spec: str, root: str | None) -> str:
@@ -181,14 +208,20 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     d_q = traversal_descriptors(query, opts.query, opts, n_q, prog("query descriptors"))
     p_ref = _positions(opts.positions, ref, n_ref, opts.seed)
     p_q = _positions(opts.positions, query, n_q, opts.seed + 1)
+    params = dict(opts.params)
+    fit_kw: dict[str, Any] = {}
+    if opts.method == "deepseqslam":
+        copies = opts.augment if opts.augment is not None else int(params.pop("augment", default_augment(opts.descriptor)))
+        params.pop("augment", None)
+        fit_kw["augmented"] = reference_augmentation(ref, opts.descriptor, opts.descriptor_params, n_ref, copies, opts.seed)
     try:
-        rec = build_recognizer(opts.method, ds, p_ref.frame, dict(opts.params))
+        rec = build_recognizer(opts.method, ds, p_ref.frame, params)
     except TypeError as exc:
         raise ConfigError(f"--param for {opts.method}: {exc}") from None
     if p_ref.positions is not None and opts.method != "deepseqslam":
         log.info("%s ignores the position input (%s)", opts.method, p_ref.label)
     t0 = time.perf_counter()
-    rec.fit(d_ref, p_ref.positions)
+    rec.fit(d_ref, p_ref.positions, **fit_kw)
     train_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     top = rec.match_topk(d_q, p_q.positions, k=opts.k)
@@ -204,7 +237,9 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
         **m.to_json(),
         "match_seconds": match_s, "train_seconds": train_s, "method": opts.method, "ds": ds,
         "descriptor": opts.descriptor, "positions": p_ref.label, "reference": opts.reference, "query": opts.query,
-        "reference_frames": n_ref, "ground_truth": gt_how, "max_distance_m": opts.max_distance_m,
+        "reference_frames": n_ref, "ground_truth": gt_how,
+        "max_distance_m": opts.max_distance_m,
+        "augmented_copies": 0 if fit_kw.get("augmented") is None else len(fit_kw["augmented"]),
         "auc_convention": "recall = correct accepted / all queries",
         "average_precision_convention": "sklearn average_precision_score over top-1 matches",
     }

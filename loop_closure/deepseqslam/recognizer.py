@@ -10,8 +10,14 @@ Recipe (measured on Nordland summer->winter; see the report / benchmarks/nordlan
    window j over the real and the augmented copies of the reference images;
 4. optional cross-entropy epochs (Adam; soft targets, noise, jitter available) refine it. On one
    traversal they overfit appearance and lowered cross-season AUC, so the default is 0 epochs.
-GPS modes (``position_frame="absolute"``: min-max [-1, 1] x 1000 as in the public code) keep the
-paper's recipe: random init, cross-entropy training (30 epochs by default).
+GPS modes (``position_frame="absolute"``: min-max [-1, 1] x ``position_scale``, default 1 as in
+the paper; the public code's 1000 gives the same network here) use the same recipe, plus
+``position_gain``: every LSTM cell input starts as a soft step of the position across the route
+(``train.position_ridges``), so the imprinted templates carry the position. Without it the default
+init cannot resolve places by position (measured on Nordland, 1200 frames, gt, ds 2, 8 epochs of
+the paper's random-init recipe: scale 1000 train accuracy 0.26 / AUC 0.28; scale 1: 0.85 / 0.09,
+the visual part fitted and the position ignored; with the position steps 0.77 / 0.83; imprinted
+with them, 0 epochs: 0.96 / 0.92).
 The position input is described in ``windows.py`` (``relative`` = odometry, None = none).
 """
 
@@ -29,8 +35,15 @@ from loop_closure.matching import TopKMatches, row_blocks, topk_rows
 
 log = logging.getLogger(__name__)
 
-# Defaults per position frame: absolute [-1, 1] x 1000 follows the public code; relative: metres / 1 km.
-DEFAULT_POSITION_SCALE = {"absolute": 1000.0, "relative": 1000.0}
+# Defaults per position frame: absolute [-1, 1] (the paper; the public code's x1000 is
+# position_scale=1000); relative: metres / 1 km.
+DEFAULT_POSITION_SCALE = {"absolute": 1.0, "relative": 1000.0}
+# Soft position steps for absolute positions, tanh units per km. Nordland summer->winter, full
+# 3576 frames, 8 augmented copies, AUC: ds 2 gt gain 1 / 3 / 10 / 30 -> 0.938 / 0.953 / 0.953 /
+# 0.953; ds 10 gt gain 3 / 10 -> 0.975 / 0.984; ds 2 gps:20 gain 3 / 10 -> 0.951 / 0.954 (1200
+# frames, no copies, ds 2 gt: gain 0 -> 0.40). Exact-place train accuracy falls with the gain
+# (0.76 / 0.75 / 0.69 / 0.57 at ds 2): steeper steps tie neighbouring frames, e.g. station stops.
+DEFAULT_POSITION_GAIN = 10.0
 
 
 @dataclass
@@ -57,6 +70,7 @@ class DeepSeqSLAMSettings:
     whiten: int | str | None = "auto"  # PCA-whitening dims; None: off; auto: ~hidden/ds (see __init__)
     forget_bias: float = 0.0
     integrator_init: float | None = None
+    position_gain: float | None = None  # tanh units per km (absolute positions); None: by frame
     imprint: bool | None = None
     imprint_scale: float = 30.0
     extra: dict = field(default_factory=dict)
@@ -67,7 +81,8 @@ class DeepSeqSLAM:
 
     ds: window length (frames); hidden: LSTM units (paper 512); epochs: cross-entropy epochs
     (None: 0 with imprinting, 30 without); the remaining keywords are ``DeepSeqSLAMSettings`` /
-    ``train.TrainConfig`` fields (None for imprint / integrator_init: by position frame, above). ``checkpoint_dir``/``resume`` make fit
+    ``train.TrainConfig`` fields (None for imprint / integrator_init / position_gain /
+    position_scale: the defaults above). ``checkpoint_dir``/``resume`` make fit
     write a checkpoint every epoch and continue from the last one.
     """
 
@@ -82,9 +97,8 @@ class DeepSeqSLAM:
         s = self.settings
         if s.position_frame is not None and s.position_scale is None:
             s.position_scale = DEFAULT_POSITION_SCALE[s.position_frame]
-        # The season-robust recipe (imprinted sequence-template start, no gradient epochs) unless
-        # positions are absolute: x1000-scaled GPS saturates the near-linear start, so GPS modes
-        # keep the paper's recipe (random init, 30 epochs of cross-entropy).
+        # The season-robust recipe in every position mode: imprinted sequence-template start, no
+        # gradient epochs (with absolute positions also the position steps, position_gain).
         if s.whiten == "auto":
             # One hidden state holds ds superimposed frames, so fewer dims per frame for longer
             # windows: k ~ hidden / ds as a power of two in 32..256. Measured on the full Nordland
@@ -93,10 +107,12 @@ class DeepSeqSLAM:
         elif s.whiten is not None and (not isinstance(s.whiten, int) or s.whiten < 1):
             raise ValueError(f"whiten must be a positive int, 'auto' or None; got {s.whiten!r}")
         absolute = s.position_frame == "absolute"
+        if s.position_gain is None:
+            s.position_gain = DEFAULT_POSITION_GAIN if absolute else 0.0
         if s.imprint is None:
-            s.imprint = not absolute
+            s.imprint = True
         if s.integrator_init is None:
-            s.integrator_init = 0.0 if absolute else 0.3
+            s.integrator_init = 0.3
         if s.epochs is None:
             s.epochs = 0 if s.imprint else 30
         self.ds = ds
@@ -191,7 +207,8 @@ class DeepSeqSLAM:
                            seed=s.seed, device=s.device, label_sigma=s.label_sigma, label_radius=s.label_radius,
                            feature_noise=s.feature_noise, window_jitter=s.window_jitter,
                            position_noise_m=s.position_noise_m, position_scale_jitter=s.position_scale_jitter,
-                           forget_bias=s.forget_bias, integrator_init=s.integrator_init, imprint=s.imprint, imprint_scale=s.imprint_scale,
+                           forget_bias=s.forget_bias, integrator_init=s.integrator_init,
+                           position_gain=s.position_gain, imprint=s.imprint, imprint_scale=s.imprint_scale,
                            checkpoint_dir=self.checkpoint_dir, resume=self.resume)
         self.net, self.train_result = train(bank, p, self.norm, self.ds, mcfg, tcfg)
         self.net.eval()

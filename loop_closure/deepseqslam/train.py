@@ -30,7 +30,8 @@ class TrainConfig:
     """Hyper-parameters. ``label_sigma`` is in places (0 = one-hot); ``feature_noise`` is the std of
     Gaussian noise added to the (unit-variance) descriptor features; ``window_jitter`` the max extra
     stride per window step; ``position_noise_m`` noise on absolute positions in metres,
-    ``position_scale_jitter`` a random per-window scale (1 +- x) of relative (odometry) motion."""
+    ``position_scale_jitter`` a random per-window scale (1 +- x) of relative (odometry) motion;
+    ``position_gain`` (tanh units per km, absolute positions only; 0 = off): see ``position_ridges``."""
 
     epochs: int = 30
     lr: float = 1e-3
@@ -46,6 +47,7 @@ class TrainConfig:
     position_scale_jitter: float = 0.0
     forget_bias: float = 0.0
     integrator_init: float = 0.0
+    position_gain: float = 0.0
     imprint: bool = False
     imprint_scale: float = 30.0
     checkpoint_dir: str | None = None
@@ -122,6 +124,33 @@ def integrator_init(net: DeepSeqNet, gain: float, seed: int) -> None:
             b[:h], b[h:2 * h], b[3 * h:] = 3.0, -3.0, 3.0
 
 
+def position_ridges(net: DeepSeqNet, positions: np.ndarray, norm: PositionNormalizer, gain_per_km: float,
+                    seed: int) -> None:
+    """Make every LSTM unit's cell input a soft step of the absolute position across the route:
+    tanh(... + gain * a_i . (p - c_i)), a_i a random unit direction, c_i a random reference
+    position, gain in tanh units per km (set in metres, so independent of ``position_scale``).
+    Why: with the default init the position weights (~1/sqrt(H)) and biases (~1/sqrt(H)) put all
+    step edges within ~1/scale of the route's bounding-box centre: at x1000 every unit only tells
+    the quadrant, at x1 the whole route is in tanh's linear range; Adam needs ~1e4 steps to move
+    them. Edges through route points tile the route instead (resolution ~ route length / H), so an
+    imprinted head names places by position at once. positions: (N, 2) reference metres."""
+    if norm.frame != "absolute" or norm.lo is None or norm.hi is None:
+        raise ValueError("position_ridges needs a fitted absolute PositionNormalizer")
+    h, d_pos = net.cfg.hidden, net.cfg.position_dim
+    rng = np.random.default_rng([seed, 11])
+    ang = rng.uniform(0.0, 2.0 * np.pi, h)
+    a = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # (H, 2) directions in metres
+    c = np.asarray(positions, np.float64)[rng.integers(0, len(positions), h)]  # (H, 2) edge points
+    span = np.maximum(norm.hi - norm.lo, 1e-9)
+    # Feature f = (2 (p - lo) / span - 1) * scale  =>  dp/df = span / (2 scale) per axis.
+    w = gain_per_km / 1000.0 * a * (span / (2.0 * norm.scale))[None, :]  # (H, 2) on features
+    b = -(w * norm(c[:, None, :])[:, 0, :].astype(np.float64)).sum(axis=1)
+    w_ih, bias = net.lstm.weight_ih_l0, net.lstm.bias_ih_l0
+    with torch.no_grad():
+        w_ih[2 * h:3 * h, w_ih.shape[1] - d_pos:] = torch.as_tensor(w, dtype=w_ih.dtype)
+        bias[2 * h:3 * h] += torch.as_tensor(b, dtype=bias.dtype)
+
+
 def set_forget_bias(net: DeepSeqNet, value: float) -> None:
     """Forget-gate bias (PyTorch gate order i, f, g, o; split over both bias vectors): a high value
     makes the cell sum its inputs over the whole window instead of forgetting them in ~2 steps."""
@@ -178,6 +207,8 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
         integrator_init(net, cfg.integrator_init, cfg.seed)
     if cfg.forget_bias:
         set_forget_bias(net, cfg.forget_bias)
+    if cfg.position_gain > 0 and positions is not None and norm is not None and norm.frame == "absolute":
+        position_ridges(net, positions, norm, cfg.position_gain, cfg.seed)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, history = 0, []
     ckdir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None

@@ -3,7 +3,8 @@
 Position frames:
 - ``absolute`` (GPS-like, modes ``gt`` / ``gps:SIGMA``): min-max scaled to [-1, 1] with the
   reference's extent (as in the paper), then multiplied by ``scale`` (the public code multiplies
-  raw GPS by 1000; on a 700 km route [-1, 1] puts one place at ~1e-3, which an LSTM barely sees).
+  by 1000; on a 700 km route [-1, 1] puts one place at ~1e-3, which a default-initialised LSTM
+  barely sees at any scale: ``train.position_ridges`` gives it position-resolving units).
 - ``relative`` (odometry): each window is re-expressed relative to its first frame and rotated so
   that the chord first->last frame points along +x, then divided by ``scale`` metres. Only the
   window's own motion (step lengths, curvature) survives: no absolute position or heading.

@@ -49,7 +49,8 @@ def test_imprinted_start_names_places_without_gradient_epochs():
     top = m.match_topk(noisy, k=1)
     assert np.mean(np.abs(top.idx[:, 0] - np.arange(60)) <= 1) >= 0.9
     gps = DeepSeqSLAM(ds=2, position_frame="absolute")
-    assert not gps.settings.imprint and gps.settings.epochs == 30  # GPS modes: the paper's recipe
+    assert gps.settings.imprint and gps.settings.epochs == 0 and gps.settings.position_gain > 0
+    assert gps.settings.position_scale == 1.0  # the paper's [-1, 1]
 
 
 def test_learns_with_relative_positions_and_is_translation_invariant():
@@ -99,3 +100,36 @@ def test_bad_inputs_are_clear_errors():
         m.fit(_traversal(), np.zeros((40, 2)))
     with pytest.raises(ValueError, match="augmented"):
         m.fit(_traversal(), augmented=np.zeros((2, 5, 24), np.float32))
+
+
+def _route(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 2) metres: a curvy track with ~240 m steps (Nordland's frame spacing) over ~n/4 km."""
+    rng = np.random.default_rng(seed)
+    heading = np.cumsum(rng.normal(0, 0.3, n))
+    step = rng.uniform(180, 300, n)
+    return np.cumsum(np.stack([step * np.cos(heading), step * np.sin(heading)], 1), axis=0) + [4.0e5, 7.3e6]
+
+
+@pytest.mark.parametrize("scale", [1.0, 1000.0])
+def test_gt_positions_name_the_place_at_any_position_scale(scale):
+    n = 80
+    desc, xy = _traversal(n, 24, seed=4), _route(n)
+    m = DeepSeqSLAM(ds=3, hidden=256, whiten=None, seed=3, position_frame="absolute", position_scale=scale)
+    res = m.fit(desc, xy)
+    assert res.train_accuracy == 1.0 and res.epochs == 0
+    noise = np.random.default_rng(6).normal(0, 20.0, xy.shape)
+    top = m.match_topk(desc, xy + noise, k=1)
+    assert np.array_equal(top.idx[:, 0], np.arange(n))
+    # Another season: appearance unrelated to the reference; only the position can name the place.
+    other = _traversal(n, 24, seed=99)
+    top = m.match_topk(other, xy + noise, k=1)
+    assert np.mean(np.abs(top.idx[:, 0] - np.arange(n)) <= 3) == 1.0
+
+
+def test_without_position_steps_gt_positions_barely_help():
+    n = 80
+    desc, xy = _traversal(n, 24, seed=4), _route(n)
+    m = DeepSeqSLAM(ds=3, hidden=256, whiten=None, seed=3, position_frame="absolute", position_gain=0.0)
+    m.fit(desc, xy)
+    top = m.match_topk(_traversal(n, 24, seed=99), xy, k=1)
+    assert np.mean(np.abs(top.idx[:, 0] - np.arange(n)) <= 3) < 0.5

@@ -66,3 +66,15 @@ def test_vpr_bad_method_and_missing_ground_truth(tmp_path, rng):
     with pytest.raises(EvaluationError, match="no ground truth"):
         run_vpr(VprOptions(reference=f"folder:{folder}", query=f"folder:{folder}", method="single",
                            cache_dir="", output=str(tmp_path / "o")))
+
+
+def test_vpr_deepseqslam_patchnorm_trains_on_augmented_copies_and_uses_gps(tmp_path):
+    pytest.importorskip("torch")
+    kw = dict(method="deepseqslam", ds=2, positions="gps:20", frames=120, plots=False, params={"hidden": 128})
+    res = run_vpr(_opts(tmp_path, output=str(tmp_path / "a"), **kw))
+    assert res.metrics["augmented_copies"] == 8  # patchnorm default: augmented reference copies
+    assert res.metrics["positions"] == "gps:20" and res.metrics["recall_at_1"] > 0.9  # GPS names the place
+    off = run_vpr(_opts(tmp_path, output=str(tmp_path / "b"), **{**kw, "params": {"hidden": 128, "augment": 0}}))
+    assert off.metrics["augmented_copies"] == 0
+    with pytest.raises(ConfigError, match="augment"):
+        run_vpr(_opts(tmp_path, output=str(tmp_path / "c"), **{**kw, "augment": -1}))
