@@ -17,6 +17,8 @@ estimates a SIMPLE_RADIAL camera.
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import logging
 import shutil
 import tempfile
@@ -45,6 +47,9 @@ class ColmapOdometry:
                  max_image_size: int = 1600, max_num_features: int = 4096, overlap: int = 10, num_threads: int = 2,
                  min_num_matches: int = 15, rot_sigma_deg: float = 0.2, trans_sigma: float = 0.02,
                  init_min_tri_angle_deg: float = 4.0, random_seed: int = 0) -> None:
+        # pycolmap is an optional extra: say so now, not after every frame has been buffered.
+        if importlib.util.find_spec("pycolmap") is None:
+            raise ImportError("colmap odometry needs pycolmap, an optional extra: pip install 'deepseqslam[sfm]'")
         self.rig = rig
         self.workdir = None if workdir is None else Path(workdir)
         self.image = image
@@ -87,6 +92,10 @@ class ColmapOdometry:
         return self.finish()
 
     def _reconstruct(self, folder: Path):
+        with _colmap_log_level():
+            return self._reconstruct_quiet(folder)
+
+    def _reconstruct_quiet(self, folder: Path):
         import pycolmap
 
         db = folder / "database.db"
@@ -172,3 +181,18 @@ class ColmapOdometry:
             else:
                 steps.append(OdometryStep.failed(rel, "not registered by SfM" if k not in poses else "previous frame not registered"))
         return steps
+
+
+@contextlib.contextmanager
+def _colmap_log_level():
+    """colmap logs every image and BA step at glog INFO straight to stderr (hundreds of lines a
+    run); pass those through only when this module's own INFO logs are on (``slam --verbose``)."""
+    import pycolmap
+
+    prev = pycolmap.logging.minloglevel
+    if not log.isEnabledFor(logging.INFO):
+        pycolmap.logging.minloglevel = int(pycolmap.logging.Level.WARNING)
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = prev

@@ -10,6 +10,7 @@ Source-specific wiring (the frontend never sees a Dataset):
   unless the params give ``trajectory_timestamps``/``trajectory_poses``, or ``path`` (+ ``format``
   tum | kitti | euroc, default tum, and ``times`` for KITTI files) of a trajectory file.
 - ``gps``: fed with ``dataset.gps_track()`` unless the params give ``track_timestamps``.
+  ``mono`` with ``scale_from=gps`` gets the same track (its metric scale).
 - offline sources (``source.offline``, e.g. ``colmap``): every frame is passed to ``step`` (which
   only buffers it), then ``finish()`` gives the steps of all frames at once.
 Trajectories are of the body frame: T_body_prev_curr = T_body_left T_left_prev_curr T_body_left^-1.
@@ -71,13 +72,16 @@ def source_params(dataset: Dataset, source_name: str, params: dict[str, Any]) ->
             raise ConfigError(f"{dataset.name}: the dataset ships no odometry; give the 'dataset' source "
                               "path= and format= (a trajectory file) in odometry.params")
         p["trajectory_timestamps"], p["trajectory_poses"] = traj.timestamps, traj.poses
-    if source_name == "gps" and "track_timestamps" not in p:
+    mono_gps = source_name == "mono" and p.get("scale_from") == "gps"  # metric scale from the GPS track
+    if (source_name == "gps" or mono_gps) and "track_timestamps" not in p:
         fixes = dataset.gps_track()
         if not fixes:
-            raise ConfigError(f"{dataset.name}: the dataset has no GPS; the 'gps' source needs a GPS track")
+            raise ConfigError(f"{dataset.name}: the dataset has no GPS; the '{source_name}' source"
+                              f"{' with scale_from=gps' if mono_gps else ''} needs a GPS track")
         p["track_timestamps"] = np.array([f.timestamp for f in fixes])
         p["track_positions"] = np.stack([f.position for f in fixes])
-        p.setdefault("sigma", np.stack([f.sigma for f in fixes]))
+        if source_name == "gps":
+            p.setdefault("sigma", np.stack([f.sigma for f in fixes]))
     return p
 
 
@@ -98,14 +102,16 @@ def run_odometry(dataset: Dataset, source_name: str, params: dict[str, Any] | No
 
     progress(done, total) is called after each frame (the CLI draws a progress bar with it).
     """
-    from frontend.registry import create_source
+    from frontend.registry import available_sources, create_source
 
+    if source_name not in available_sources():
+        raise ConfigError(f"unknown odometry source {source_name!r}; available: {', '.join(available_sources())}")
     idx = list(range(len(dataset))) if indices is None else list(indices)
     if len(idx) == 0:
         raise ConfigError(f"{dataset.name}: no frames to run odometry on")
     try:
         source = create_source(source_name, dataset.rig, **source_params(dataset, source_name, params or {}))
-    except (TypeError, ValueError, KeyError) as exc:
+    except (TypeError, ValueError, KeyError, ImportError) as exc:  # ImportError: an optional extra is missing
         raise ConfigError(f"odometry source {source_name!r}: {exc}") from exc
     offline = bool(getattr(source, "offline", False))
     steps: list[OdometryStep] = []

@@ -99,3 +99,36 @@ def test_eval_traj_kitti_sim3_on_real_files(tmp_path):
     m = json.loads((tmp_path / "m.json").read_text())
     assert m["pairs"] == 4541 and m["align"] == "sim3"
     assert 0.5 < m["ate_rmse_m"] < 2.0
+    # The command reports exactly what the library computes, which tests/test_evaluation_trajectory.py
+    # checks against evo_ape to 1e-6 m: so `slam eval-traj` agrees with `evo_ape kitti ... -as`.
+    from slam.evaluation.trajectory import evaluate_trajectory
+    from slam.trajectory_io import read_kitti
+
+    lib = evaluate_trajectory(read_kitti(d / "KITTI_00_ORB.txt"), read_kitti(d / "KITTI_00_gt.txt"), "sim3",
+                              by_index=True).metrics
+    assert abs(m["ate_rmse_m"] - lib.ate_rmse_m) < 1e-9
+    assert abs(m["rpe_trans_rmse_m"] - lib.rpe_trans_rmse_m) < 1e-9
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("eval-traj",), "Missing argument"),
+    (("no-such-command",), "No such command"),
+    (("datasets", "--no-such-option"), "No such option"),
+])
+def test_usage_errors_are_one_line_without_traceback(args, needle):
+    """typer vendors click: its usage errors must not escape main() as a traceback."""
+    from slam.cli import main
+
+    r = slam_cli(*args)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert needle in lines[0] and "--help" in lines[0]
+    assert main(list(args)) == 2  # the in-process entry point returns the code instead of raising
+
+
+def test_bad_source_and_missing_dataset_are_one_clear_line(tmp_path):
+    _assert_one_line_error(slam_cli("odometry", "--sequence", "synthetic-day", "--source", "nope", "-q",
+                                    "--output", str(tmp_path / "o")), "unknown odometry source 'nope'", "stereo")
+    _assert_one_line_error(slam_cli("odometry", "--sequence", f"kitti:{tmp_path / 'nope'}", "--source", "stereo"),
+                           "nope", "calib.txt", "cvlibs")

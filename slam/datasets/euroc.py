@@ -33,7 +33,7 @@ from slam.datasets.common import (
     require_dir,
     require_file,
 )
-from slam.datasets.registry import LoaderInfo, register_loader
+from slam.datasets.registry import LoaderInfo, SequenceInfo, register_loader, register_sequence
 from slam.errors import DatasetError, FileFormatError
 from slam.geometry import Trajectory
 from slam.trajectory_io import read_euroc
@@ -236,3 +236,9 @@ def open_euroc(path: Path | str, name: str | None = None, condition: str = "", o
 
 
 register_loader(LoaderInfo("euroc", open_euroc, "EuRoC MAV stereo (ASL layout), rectified on load", LAYOUT, URL))
+# The eleven published sequences, under the folder names of their zip files: <root>/euroc/MH_01_easy/mav0.
+SEQUENCES = ("MH_01_easy", "MH_02_easy", "MH_03_medium", "MH_04_difficult", "MH_05_difficult", "V1_01_easy",
+             "V1_02_medium", "V1_03_difficult", "V2_01_easy", "V2_02_medium", "V2_03_difficult")
+for _folder in SEQUENCES:
+    _name = "euroc-" + _folder.split("_")[0].lower() + _folder.split("_")[1]  # MH_01_easy -> euroc-mh01
+    register_sequence(SequenceInfo(_name, "euroc", f"euroc/{_folder}", options={"name": _name}))

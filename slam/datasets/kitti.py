@@ -32,7 +32,7 @@ from slam.datasets.common import (
     require_file,
     text_lines,
 )
-from slam.datasets.registry import LoaderInfo, register_loader
+from slam.datasets.registry import LoaderInfo, SequenceInfo, register_loader, register_sequence
 from slam.errors import DatasetError, FileFormatError
 from slam.trajectory_io import read_kitti
 
@@ -203,3 +203,8 @@ def open_kitti(path: Path | str, name: str | None = None, condition: str = "", c
 
 
 register_loader(LoaderInfo("kitti", open_kitti, "KITTI odometry sequence (stereo, poses, velodyne)", LAYOUT, URL))
+# The benchmark's training sequences (those with ground truth), as its download unpacks them:
+# <root>/kitti/sequences/NN with the poses in <root>/kitti/poses/NN.txt.
+for _n in range(11):
+    register_sequence(SequenceInfo(f"kitti-{_n:02d}", "kitti", f"kitti/sequences/{_n:02d}", "day",
+                                   options={"name": f"kitti-{_n:02d}", "condition": "day"}))

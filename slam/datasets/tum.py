@@ -31,7 +31,7 @@ from slam.datasets.common import (
     require_file,
     text_lines,
 )
-from slam.datasets.registry import LoaderInfo, register_loader
+from slam.datasets.registry import LoaderInfo, SequenceInfo, register_loader, register_sequence
 from slam.errors import DatasetError, FileFormatError
 from slam.geometry import associate
 from slam.trajectory_io import read_tum
@@ -140,3 +140,15 @@ def open_tum(path: Path | str, name: str | None = None, condition: str = "", on_
 
 
 register_loader(LoaderInfo("tum", open_tum, "TUM RGB-D sequence (colour, depth, ground truth)", LAYOUT, URL))
+# A few of the benchmark's common sequences, under their published folder names (<root>/tum/<folder>); any
+# other one opens as tum:PATH.
+SEQUENCES = {
+    "tum-fr1-xyz": "rgbd_dataset_freiburg1_xyz",
+    "tum-fr1-desk": "rgbd_dataset_freiburg1_desk",
+    "tum-fr1-room": "rgbd_dataset_freiburg1_room",
+    "tum-fr2-xyz": "rgbd_dataset_freiburg2_xyz",
+    "tum-fr2-desk": "rgbd_dataset_freiburg2_desk",
+    "tum-fr3-office": "rgbd_dataset_freiburg3_long_office_household",
+}
+for _name, _folder in SEQUENCES.items():
+    register_sequence(SequenceInfo(_name, "tum", f"tum/{_folder}", options={"name": _name}))

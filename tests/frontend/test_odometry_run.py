@@ -113,3 +113,20 @@ def test_dataset_source_from_a_trajectory_file(tmp_path):
     res = run_odometry(ds, "dataset", {"path": str(tmp_path / "vo.tum"), "format": "tum"}, None, indices=range(10))
     assert res.frames_ok == 10
     assert res.metrics["ate_rmse_m"] < 1e-6  # the file is the ground truth itself
+
+
+def test_mono_scale_from_gps_is_fed_the_dataset_gps_track():
+    """`--source mono --param scale_from=gps` takes the GPS track from the dataset, like `gps` does."""
+    from slam.datasets.registry import open_sequence
+    from slam.errors import ConfigError
+    from slam.odometry_run import source_params
+
+    ds = open_sequence("synthetic-day")
+    fixes = ds.gps_track()
+    p = source_params(ds, "mono", {"scale_from": "gps"})
+    np.testing.assert_array_equal(p["track_timestamps"], [f.timestamp for f in fixes])
+    np.testing.assert_array_equal(p["track_positions"], np.stack([f.position for f in fixes]))
+    assert "sigma" not in p  # a gps-source parameter: mono would reject it
+    assert "track_timestamps" not in source_params(ds, "mono", {})
+    with pytest.raises(ConfigError, match="scale_from=gps needs a GPS track"):
+        source_params(_kitti(), "mono", {"scale_from": "gps"})
