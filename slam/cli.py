@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     debug = "--debug" in args
     try:
         app(args=args, prog_name="slam", standalone_mode=False)
-    # typer >= 0.22 vendors click (typer._click): its exceptions derive from typer's, not click's.
+    # typer 0.29 vendors click (typer._click): its exceptions derive from typer's, not click's.
     except typer.Exit as exc:
         return exc.exit_code
     except typer.Abort:
