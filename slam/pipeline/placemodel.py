@@ -43,6 +43,16 @@ def deepseqslam_kwargs(cfg: EffectiveConfig) -> dict[str, Any]:
     return kw
 
 
+def checkpoint_dir(model_dir: Path, ds: int, kwargs: dict[str, Any], descriptors: np.ndarray) -> Path:
+    """Checkpoints live under a key of what defines the network and its training (ds, settings,
+    reference size): an interrupted identical run resumes, a changed config trains afresh instead
+    of failing on a checkpoint of another network."""
+    import hashlib
+
+    key = json.dumps({"ds": ds, "kwargs": kwargs, "shape": list(descriptors.shape)}, sort_keys=True, default=str)
+    return model_dir / "checkpoints" / hashlib.sha1(key.encode()).hexdigest()[:12]
+
+
 def fit_place_model(cfg: EffectiveConfig, descriptors: np.ndarray, positions: np.ndarray | None, model_dir: Path,
                     progress: ProgressFn | None = None, stage: str = "training") -> dict[str, Any]:
     """Fit the recognizer of ``place_recognition.method`` on the reference (N, D) descriptors and
@@ -55,8 +65,10 @@ def fit_place_model(cfg: EffectiveConfig, descriptors: np.ndarray, positions: np
     if pr.method == "deepseqslam":
         from loop_closure.deepseqslam import DeepSeqSLAM
 
+        kwargs = deepseqslam_kwargs(cfg)
         try:
-            rec = DeepSeqSLAM(ds=pr.ds, checkpoint_dir=model_dir / "checkpoints", resume=True, **deepseqslam_kwargs(cfg))
+            rec = DeepSeqSLAM(ds=pr.ds, checkpoint_dir=checkpoint_dir(model_dir, pr.ds, kwargs, descriptors),
+                              resume=True, **kwargs)
         except TypeError as exc:
             raise ConfigError(f"deepseqslam parameters (training.params / place_recognition.params): {exc}") from None
         pos = positions if rec.settings.position_frame is not None else None
