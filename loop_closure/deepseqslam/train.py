@@ -52,6 +52,7 @@ class TrainConfig:
     imprint_scale: float = 30.0
     checkpoint_dir: str | None = None
     resume: bool = False
+    keep_checkpoints: int = 3  # newest epoch_NNN.pt files kept (plus last.pt); each is ~N x 2 MB
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -263,6 +264,8 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
                      "history": history, "model_config": mcfg.to_json(), "train_config": cfg.to_json()}
             _atomic_save(state, ckdir / f"epoch_{epoch + 1:03d}.pt")
             _atomic_save(state, ckdir / "last.pt")
+            for old in sorted(ckdir.glob("epoch_*.pt"))[: -max(1, cfg.keep_checkpoints)]:
+                old.unlink()
     acc = train_accuracy(net, bank[0], positions, norm, ds, dev)
     result = TrainResult(max(start, cfg.epochs), history[-1] if history else float("nan"), acc,
                          time.perf_counter() - t0, history)

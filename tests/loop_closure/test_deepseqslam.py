@@ -90,6 +90,8 @@ def test_training_resumes_from_checkpoint_and_matches_an_uninterrupted_run(tmp_p
     assert r2.history[:2] == r1.history
     for p, q in zip(full.net.parameters(), resumed.net.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    # only the newest epoch checkpoints are kept (3 by default), plus last.pt
+    assert sorted(p.name for p in tmp_path.glob("*.pt")) == ["epoch_002.pt", "epoch_003.pt", "epoch_004.pt", "last.pt"]
 
 
 def test_bad_inputs_are_clear_errors():
