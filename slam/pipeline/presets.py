@@ -11,13 +11,22 @@ from typing import Any
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The embedded default: 256x192 renders (stereo VO works, a frame renders in ~0.08 s) and
-    # SeqSLAM, because DeepSeqSLAM trained on the day traversal does not transfer to night here
-    # (measured: 5 % of night frames within 5 m vs SeqSLAM's 63 %; see the pipeline report).
-    # ``--place-recognition deepseqslam`` trains it (128-unit LSTM, 15 epochs) and runs it.
+    # DeepSeqSLAM with the imprinted recipe (0 gradient epochs), sized for day -> night here.
+    # Measured night-in-day recall@1 within 5 m (gt positions, ds 10; SeqSLAM on the 64x32
+    # patchnorm default: 0.73): the Nordland-sized network (64x32, 128 units, whiten auto = 32)
+    # 0.06; 512 units, k 128: 0.48; 1024 units, k 256: 0.56; 64x48 thumbnails, 2048 units, k 256:
+    # 0.68; 128x96 thumbnails (patch 8), 2048 units, k 256, integrator_init 0.1: 0.73 (2560 units
+    # 0.74). Every frame of a window needs its own k dims of the hidden state (hidden >= ds x k),
+    # and the night needs the finer thumbnail. The positions input adds nothing here (0.74 with
+    # relative positions), so it is off. End to end (slam run) its wrong matches are confident and
+    # locally consistent (wrong at softmax ~1), so relocalizing needs 16 agreeing matches, not 8:
+    # fused ATE 59.8 m -> 2.1 m (odometry alone 90.8 m), reloc recall 0.79 at precision 0.98.
     "synthetic": {
-        "session": {"dataset_options": {"width": 256, "height": 192}},
-        "place_recognition": {"method": "seqslam"},
-        "training": {"epochs": 15, "params": {"hidden": 128}},
+        "session": {"dataset_options": {"width": 256, "height": 192}, "consistency_window": 16},
+        "descriptor": {"params": {"width": 128, "height": 96, "patch": 8}},
+        "place_recognition": {"method": "deepseqslam", "positions": "none",
+                              "params": {"whiten": 256, "integrator_init": 0.1}},
+        "training": {"epochs": 0, "params": {"hidden": 2048}},
     },
     # 3,576 places of 64x32 frames, ~240 m apart (every 10th second of the video): a smaller LSTM
     # than the paper's 512 units, fewer epochs; the session's metric gates sized to the place
