@@ -9,6 +9,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+from slam.errors import FileFormatError
+
 
 @contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
@@ -56,3 +58,20 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def text_lines(path: Path | str, comment: str | None = "#", what: str = "text file") -> Iterator[tuple[int, str]]:
+    """(1-based line number, stripped line) of the non-empty, non-comment lines of ``path``.
+    A missing or binary file is a FileFormatError naming it and the ``what`` expected."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FileFormatError(path, f"an existing {what}") from None
+    except UnicodeDecodeError:
+        raise FileFormatError(path, f"a {what}, found binary data") from None
+    for n, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or (comment and line.startswith(comment)):
+            continue
+        yield n, line

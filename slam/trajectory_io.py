@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from slam.errors import FileFormatError, TrajectoryError
-from slam.fileio import atomic_write_text
+from slam.fileio import atomic_write_text, text_lines
 from slam.geometry import Trajectory, from_quat, to_quat
 
 log = logging.getLogger(__name__)
@@ -24,18 +24,8 @@ class TrajectoryFormat(str, Enum):
     euroc = "euroc"
 
 
-def _data_lines(path: Path, comment: str = "#"):
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise FileFormatError(path, "an existing trajectory file") from None
-    except UnicodeDecodeError:
-        raise FileFormatError(path, "a text trajectory file, found binary data") from None
-    for n, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith(comment):
-            continue
-        yield n, line
+def _data_lines(path: Path):
+    return text_lines(path, what="trajectory file")
 
 
 def _floats(path: Path, n: int, line: str, count: int, what: str, sep: str | None = None) -> np.ndarray:

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from slam.errors import DatasetError, DatasetNotFoundError, FileFormatError
+from slam.fileio import text_lines  # noqa: F401  (re-exported: the loaders read text through it)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 
@@ -62,21 +63,6 @@ def require_file(path: Path, what: str, layout: str, url: str = "") -> Path:
             msg += f"; the dataset is published at {url}"
         raise DatasetError(msg)
     return path
-
-
-def text_lines(path: Path, comment: str | None = "#") -> Iterator[tuple[int, str]]:
-    """(1-based line number, stripped line) of the non-empty, non-comment lines."""
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise FileFormatError(path, "an existing text file") from None
-    except UnicodeDecodeError:
-        raise FileFormatError(path, "a text file, found binary data") from None
-    for n, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or (comment and line.startswith(comment)):
-            continue
-        yield n, line
 
 
 def parse_floats(path: Path, n: int, line: str, count: int | None, what: str, sep: str | None = None,
