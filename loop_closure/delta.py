@@ -16,7 +16,6 @@ import numpy as np
 from loop_closure.matching import (
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
-    PCAProjection,
     TopKMatches,
     collect_full,
     collect_topk,
@@ -74,24 +73,18 @@ class DeltaDescriptors(StreamingRecognizer):
         self.sequential = bool(sequential)
         self.block_rows = int(block_rows)
         self.pca = pca
-        self._proj: PCAProjection | None = None
         self._ref: np.ndarray | None = None
 
     def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
         """descriptors: (N, D) reference traversal, in order."""
         d = _as_2d(descriptors, "reference descriptors")
         # The delta is linear in the descriptor, so projecting first gives the projected delta.
-        self._proj = PCAProjection.fit(d, self.pca) if self.pca else None
-        self._ref = l2_normalize(delta_descriptors(self._project(d), self.window))
-
-    def _project(self, d: np.ndarray) -> np.ndarray:
-        return d if self._proj is None else self._proj.apply(d)
+        self._ref = l2_normalize(delta_descriptors(self._fit_projection(d, self.pca), self.window))
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()
         q = _as_2d(descriptors, "query descriptors")
-        if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
-            q = self._project(q)
+        q = self._project_query(q)
         q = l2_normalize(delta_descriptors(q, self.window))
         if q.shape[1] != ref.shape[1]:
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")

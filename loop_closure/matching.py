@@ -181,6 +181,21 @@ class StreamingRecognizer:
 
     name = "recognizer"
     _ref: np.ndarray | None = None
+    _proj: "PCAProjection | None" = None
+
+    def _fit_projection(self, reference: np.ndarray, dims: int | None) -> np.ndarray:
+        """Fit the optional PCA on the (N, D) reference and return it projected."""
+        self._proj = PCAProjection.fit(reference, dims) if dims else None
+        return self._project(reference)
+
+    def _project(self, d: np.ndarray) -> np.ndarray:
+        return d if self._proj is None else self._proj.apply(d)
+
+    def _project_query(self, q: np.ndarray) -> np.ndarray:
+        """Project query descriptors of the reference's raw dimension (already-projected pass through)."""
+        if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
+            return self._proj.apply(q)
+        return q
 
     def query(self, window):
         """Match the newest frame of one window (its ds frames form the sequence)."""

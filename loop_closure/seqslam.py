@@ -26,7 +26,6 @@ import numpy as np
 from loop_closure.matching import (
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
-    PCAProjection,
     TopKMatches,
     diagonal_sums,
     l2_normalize,
@@ -123,7 +122,6 @@ class SeqSLAM(StreamingRecognizer):
         if self.params.pca and self.params.metric == "sad":
             raise ValueError("SeqSLAM: pca needs metric euclidean or cosine (absolute differences are not rotation invariant)")
         self.block_rows = int(block_rows)
-        self._proj: PCAProjection | None = None
         self.offsets = offset_patterns(self.ds, self.params.vmin, self.params.vmax, self.params.vskip)
         self._ref: np.ndarray | None = None
         self._ref_sq: np.ndarray | None = None
@@ -131,15 +129,13 @@ class SeqSLAM(StreamingRecognizer):
     def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
         """descriptors: (N, D) reference traversal, in order."""
         d = _as_2d(descriptors, "reference descriptors").astype(np.float32)
-        self._proj = PCAProjection.fit(d, self.params.pca) if self.params.pca else None
-        self._ref = d if self._proj is None else self._proj.apply(d)
+        self._ref = self._fit_projection(d, self.params.pca)
         self._ref_sq = np.einsum("ij,ij->i", self._ref, self._ref)
 
     def _diff_fn(self, descriptors: np.ndarray):
         ref = self._require_fit()
         q = _as_2d(descriptors, "query descriptors").astype(np.float32)
-        if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
-            q = self._proj.apply(q)
+        q = self._project_query(q)
         if q.shape[1] != ref.shape[1]:
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
         return len(q), len(ref), lambda a, b: difference_rows(q[a:b], ref, self.params.metric, self._ref_sq)

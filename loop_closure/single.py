@@ -10,7 +10,6 @@ from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import (
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
-    PCAProjection,
     TopKMatches,
     collect_full,
     collect_topk,
@@ -34,23 +33,17 @@ class SingleFrame(StreamingRecognizer):
         self.ds = 1  # a single frame, whatever the caller's sequence length
         self.block_rows = int(block_rows)
         self.pca = pca
-        self._proj: PCAProjection | None = None
         self._ref: np.ndarray | None = None
 
     def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
         """descriptors: (N, D) reference descriptors."""
         d = _as_2d(descriptors, "reference descriptors")
-        self._proj = PCAProjection.fit(d, self.pca) if self.pca else None
-        self._ref = l2_normalize(self._project(d))
-
-    def _project(self, d: np.ndarray) -> np.ndarray:
-        return d if self._proj is None else self._proj.apply(d)
+        self._ref = l2_normalize(self._fit_projection(d, self.pca))
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()
         q = _as_2d(descriptors, "query descriptors")
-        if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
-            q = self._project(q)
+        q = self._project_query(q)
         q = l2_normalize(q)
         if q.shape[1] != ref.shape[1]:
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
