@@ -122,12 +122,10 @@ def _coerce(value: Any, current: Any, where: str) -> Any:
     return value
 
 
-def load_config(path: Path | str | None, base: SlamConfig | None = None) -> SlamConfig:
+def read_config_file(path: Path | str) -> dict[str, Any]:
+    """The YAML mapping of sections in ``path``; a missing file, bad YAML or a non-mapping is a ConfigError."""
     import yaml
 
-    cfg = base or SlamConfig()
-    if path is None:
-        return cfg
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text()) or {}
@@ -135,7 +133,16 @@ def load_config(path: Path | str | None, base: SlamConfig | None = None) -> Slam
         raise ConfigError(f"config file not found: {path}") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    return apply_overrides(cfg, data, where=str(path))
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def load_config(path: Path | str | None, base: SlamConfig | None = None) -> SlamConfig:
+    cfg = base or SlamConfig()
+    if path is None:
+        return cfg
+    return apply_overrides(cfg, read_config_file(path), where=str(path))
 
 
 def save_config(cfg: Any, path: Path | str) -> Path:

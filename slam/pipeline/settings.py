@@ -11,8 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from slam.config import SlamConfig, apply_overrides, load_config, to_dict
-from slam.errors import ConfigError
+from slam.config import SlamConfig, apply_overrides, load_config, read_config_file, to_dict
 from slam.fileio import atomic_write_text
 
 
@@ -92,19 +91,7 @@ def load_session_config(path: Path | str | None, overrides: dict[str, Any] | Non
                         preset: dict[str, Any] | None = None, preset_name: str | None = None) -> EffectiveConfig:
     """Defaults, then ``preset``, then the YAML file (component sections + ``session:``), then
     ``overrides`` (the command-line flags)."""
-    import yaml
-
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except FileNotFoundError:
-            raise ConfigError(f"config file not found: {p}") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML ({exc})") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{p}: expected a mapping of sections, got {type(data).__name__}")
+    data: dict[str, Any] = read_config_file(path) if path is not None else {}
     data = _merge(preset or {}, dict(data))
     session = data.pop("session", {}) or {}
     where = str(path) if path is not None else "config"
