@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
-from loop_closure.matching import TopKMatches, row_blocks, topk_rows
+from loop_closure.matching import TopKMatches, row_blocks
 
 log = logging.getLogger(__name__)
 
@@ -225,11 +225,12 @@ class DeepSeqSLAM:
         if self.net is None:
             raise RuntimeError("DeepSeqSLAM: call fit() or load() first")
 
-    def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):
-        """Yield (row_start, probabilities (B, N) float32) over the query traversal."""
+    def _states(self, descriptors: np.ndarray, positions: np.ndarray | None):
+        """Yield (row_start, last hidden states (B, H) torch float32) of the windows ending at
+        each query frame, in blocks of ``block_rows`` (``model.window_states``)."""
         import torch
 
-        from loop_closure.deepseqslam.train import build_inputs
+        from loop_closure.deepseqslam.model import input_projection, window_states
         from loop_closure.deepseqslam.windows import window_indices
 
         self._need_fit()
@@ -237,14 +238,20 @@ class DeepSeqSLAM:
         if d.ndim != 2 or d.shape[1] != len(self.mean):
             raise ValueError(f"descriptors must be (M, {len(self.mean)}), got {d.shape}")
         p = self._check_positions(positions, len(d), "match")
-        feats = self._features(d)[None]
         dev = next(self.net.parameters()).device
+        xp = input_projection(self.net, torch.from_numpy(self._features(d)).to(dev))
+        for a, b in row_blocks(len(d), self.block_rows):
+            idx = window_indices(len(d), self.ds, np.arange(a, b))
+            pos = None if p is None else torch.from_numpy(self.norm(p[idx])).to(dev)
+            yield a, window_states(self.net, xp, torch.from_numpy(idx).to(dev), pos)
+
+    def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):
+        """Yield (row_start, probabilities (B, N) float32) over the query traversal."""
+        import torch
+
         with torch.no_grad():
-            for a, b in row_blocks(len(d), self.block_rows):
-                idx = window_indices(len(d), self.ds, np.arange(a, b))
-                x = build_inputs(feats, idx, None, None if p is None else p[idx], self.norm)
-                prob = torch.softmax(self.net(torch.from_numpy(x).to(dev)), dim=1)
-                yield a, prob.cpu().numpy().astype(np.float32)
+            for a, h in self._states(descriptors, positions):
+                yield a, torch.softmax(self.net.head(h), dim=1).cpu().numpy()
 
     def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
         """Scores (M, N) float32: softmax probabilities of the window ending at each query frame
@@ -255,13 +262,15 @@ class DeepSeqSLAM:
 
     def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
         """Top-k places per query frame without holding (M, N): blocks of ``block_rows`` rows;
-        confidence = top-1 probability."""
+        scores = softmax probabilities, confidence = top-1 probability."""
+        from loop_closure.deepseqslam.model import head_topk
+
         m = len(descriptors)
         idx = np.zeros((m, min(k, self.places)), np.int64)
         sc = np.zeros(idx.shape, np.float32)
-        for a, prob in self._blocks(descriptors, positions):
-            bi, bs = topk_rows(prob, k)
-            idx[a:a + len(prob)], sc[a:a + len(prob)] = bi, bs
+        for a, h in self._states(descriptors, positions):
+            bi, bs = head_topk(self.net, h, k)
+            idx[a:a + len(h)], sc[a:a + len(h)] = bi.cpu().numpy(), bs.cpu().numpy()
         return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
 
     def query(self, window: QueryWindow) -> PlaceMatch:

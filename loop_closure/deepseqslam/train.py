@@ -168,17 +168,11 @@ def imprint(net: DeepSeqNet, bank: np.ndarray, positions: np.ndarray | None, nor
     hidden state of reference window j (averaged over the bank's copies), bias 0. The network then
     starts as a nearest-template matcher over window embeddings, which generalises across
     conditions far better than a classifier fitted to one example per place; training refines it."""
-    from loop_closure.deepseqslam.windows import window_indices
-
     n = bank.shape[1]
     acc = torch.zeros(n, net.cfg.hidden, device=dev)
     for copy in range(bank.shape[0]):
-        for a in range(0, n, 1024):
-            idx = window_indices(n, ds, np.arange(a, min(n, a + 1024)))
-            aug = np.full(idx.shape, copy)
-            x = build_inputs(bank, idx, aug, None if positions is None else positions[idx], norm)
-            out, _ = net.lstm(torch.from_numpy(x).to(dev))
-            acc[a:a + len(idx)] += torch.nn.functional.normalize(out[:, -1], dim=1)
+        for a, h in _window_states(net, bank[copy], positions, norm, ds, dev):
+            acc[a:a + len(h)] += torch.nn.functional.normalize(h, dim=1)
     w = torch.nn.functional.normalize(acc, dim=1)
     net.head.weight.copy_(w * scale)
     net.head.bias.zero_()
@@ -288,14 +282,24 @@ def _noisy_positions(positions: np.ndarray, idx: np.ndarray, norm: PositionNorma
 def train_accuracy(net: DeepSeqNet, desc: np.ndarray, positions: np.ndarray | None,
                    norm: PositionNormalizer | None, ds: int, dev: torch.device) -> float:
     """Exact-place top-1 accuracy on the clean reference windows (B, stride 1)."""
+    net.eval()
+    hits = 0
+    for a, h in _window_states(net, desc, positions, norm, ds, dev):
+        pred = net.head(h).argmax(dim=1).cpu().numpy()
+        hits += int((pred == np.arange(a, a + len(h))).sum())
+    return hits / len(desc)
+
+
+@torch.no_grad()
+def _window_states(net: DeepSeqNet, feats: np.ndarray, positions: np.ndarray | None,
+                   norm: PositionNormalizer | None, ds: int, dev: torch.device, block: int = 1024):
+    """Yield (start, last hidden states (B, H)) of the windows ending at every frame of feats (N, D)."""
+    from loop_closure.deepseqslam.model import input_projection, window_states
     from loop_closure.deepseqslam.windows import window_indices
 
-    net.eval()
-    n = len(desc)
-    hits = 0
-    for a in range(0, n, 1024):
-        idx = window_indices(n, ds, np.arange(a, min(n, a + 1024)))
-        x = build_inputs(desc[None], idx, None, None if positions is None else positions[idx], norm)
-        pred = net(torch.from_numpy(x).to(dev)).argmax(dim=1).cpu().numpy()
-        hits += int((pred == idx[:, -1]).sum())
-    return hits / n
+    n = len(feats)
+    xp = input_projection(net, torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32)).to(dev))
+    for a in range(0, n, block):
+        idx = window_indices(n, ds, np.arange(a, min(n, a + block)))
+        pos = None if positions is None or norm is None else torch.from_numpy(norm(positions[idx])).to(dev)
+        yield a, window_states(net, xp, torch.from_numpy(idx).to(dev), pos)

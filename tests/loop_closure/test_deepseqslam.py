@@ -135,3 +135,32 @@ def test_without_position_steps_gt_positions_barely_help():
     m.fit(desc, xy)
     top = m.match_topk(_traversal(n, 24, seed=99), xy, k=1)
     assert np.mean(np.abs(top.idx[:, 0] - np.arange(n)) <= 3) < 0.5
+
+
+@pytest.mark.parametrize("positions", [False, True])
+def test_fast_window_inference_equals_torch_lstm(positions):
+    """model.window_states / head_topk (the streamed matcher) give nn.LSTM's numbers."""
+    from loop_closure.deepseqslam.model import head_topk, input_projection, window_states
+    from loop_closure.deepseqslam.train import build_inputs
+    from loop_closure.deepseqslam.windows import window_indices
+
+    desc = _traversal(n=50, d=16, seed=3)
+    xy = np.cumsum(np.random.default_rng(4).normal(size=(50, 2)), axis=0) * 50.0
+    m = _small(epochs=3, position_frame="relative" if positions else None)
+    m.fit(desc, xy if positions else None)
+    feats = m._features(desc)
+    idx = window_indices(len(desc), m.ds)
+    x = build_inputs(feats[None], idx, None, xy[idx] if positions else None, m.norm)
+    with torch.no_grad():
+        out, _ = m.net.lstm(torch.from_numpy(x))
+        logits = m.net.head(out[:, -1])
+        pos = torch.from_numpy(m.norm(xy[idx])) if positions else None
+        h = window_states(m.net, input_projection(m.net, torch.from_numpy(feats)), torch.from_numpy(idx), pos)
+        np.testing.assert_allclose(h.numpy(), out[:, -1].numpy(), atol=1e-5)
+        i, p = head_topk(m.net, h, 3)
+    prob = torch.softmax(logits, dim=1)
+    ref_p, ref_i = prob.topk(3, dim=1)
+    np.testing.assert_array_equal(i.numpy(), ref_i.numpy())
+    np.testing.assert_allclose(p.numpy(), ref_p.numpy(), rtol=1e-4, atol=1e-6)
+    top = m.match_topk(desc, xy if positions else None, k=1)
+    np.testing.assert_allclose(top.confidence, prob.max(dim=1).values.numpy(), rtol=1e-4)
