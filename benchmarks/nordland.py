@@ -64,7 +64,9 @@ def evaluate(top, ds: int, keep: np.ndarray) -> dict:
 
 def run(args) -> list[dict]:
     from slam.datasets.registry import open_sequence
-    from slam.positions import make_positions
+    from dataclasses import astuple
+
+    from slam.positions import OdometryNoise, make_positions
     from slam.vpr_run import build_recognizer, default_augment, reference_augmentation
 
     root = Path(args.data)
@@ -79,6 +81,8 @@ def run(args) -> list[dict]:
         grey = np.array([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).mean() for p in qry.files[:n]])
         keep = grey >= DARK
         tunnels = f"excluded from evaluation ({int((~keep).sum())} dark query frames)"
+    f = args.odometry_noise
+    noise = OdometryNoise(*(f * v for v in astuple(OdometryNoise())))
     rows = []
     for spec in args.descriptors:
         kind = spec.partition(":")[0]
@@ -90,8 +94,8 @@ def run(args) -> list[dict]:
             for method in args.methods:
                 modes = args.positions if method == "deepseqslam" else ["none"]
                 for mode in modes:
-                    pr = make_positions(mode, ref, seed=1)
-                    pq = make_positions(mode, qry, seed=2)  # another traversal: other noise
+                    pr = make_positions(mode, ref, seed=1, odometry_noise=noise)
+                    pq = make_positions(mode, qry, seed=2, odometry_noise=noise)  # another traversal: other noise
                     params = {}
                     if method == "deepseqslam":
                         params = {**RECIPE, "seed": args.seed}
@@ -121,14 +125,40 @@ def run(args) -> list[dict]:
                         row["recipe"] = {**params, "epochs": st.epochs, "whiten": st.whiten, "imprint": st.imprint,
                                          "integrator_init": st.integrator_init, "position_frame": pr.frame,
                                          "position_scale": st.position_scale, "position_gain": st.position_gain}
+                    if method == "deepseqslam" and pr.frame == "relative":
+                        row["odometry_noise_factor"] = args.odometry_noise
+                        row["motion_sigma_m"] = rec.settings.motion_sigma_m
                     rows.append(row)
                     print(json.dumps(row) if args.json else _line(row), flush=True)
+                    if method == "deepseqslam" and pr.frame == "relative" and rec.settings.motion_sigma_m:
+                        # What the odometry's window shape does alone (no image): the baseline
+                        # that shows what vision adds to the fused row above.
+                        shape = odometry_only(pr.positions[:n], pq.positions[:n], ds, rec.settings.motion_sigma_m)
+                        orow = {"method": "odometry-only", "ds": ds, "descriptor": "none", "positions": "odometry",
+                                **evaluate(shape, ds, keep), "frames": int(keep.sum()),
+                                "motion_sigma_m": rec.settings.motion_sigma_m, "odometry_noise_factor": args.odometry_noise}
+                        rows.append(orow)
+                        print(json.dumps(orow) if args.json else _line(orow), flush=True)
     return rows
+
+
+def odometry_only(ref_xy: np.ndarray, qry_xy: np.ndarray, ds: int, sigma: float):
+    """Top-10 places by DeepSeqSLAM's motion term alone: softmax over -|s_q - s_r|^2 / (2 sigma^2 ds)."""
+    from loop_closure.deepseqslam.windows import window_shapes
+    from loop_closure.matching import TopKMatches, topk_rows
+
+    a, b = window_shapes(ref_xy, ds).astype(np.float64), window_shapes(qry_xy, ds).astype(np.float64)
+    d2 = (b * b).sum(1)[:, None] - 2.0 * b @ a.T + (a * a).sum(1)[None, :]
+    logit = -d2 / (2.0 * sigma ** 2 * ds)
+    p = np.exp(logit - logit.max(axis=1, keepdims=True))
+    p /= p.sum(axis=1, keepdims=True)
+    idx, sc = topk_rows(p.astype(np.float32), 10)
+    return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
 
 
 def _line(r: dict) -> str:
     return (f"{r['method']:12s} ds={r['ds']:<3d} {r['descriptor']:9s} pos={r['positions']:9s} auc={r['auc']:.3f} "
-            f"ap={r['average_precision']:.3f} r@1={r['recall_at_1']:.3f} train={r['train_seconds']}s match={r['match_seconds']}s")
+            f"ap={r['average_precision']:.3f} r@1={r['recall_at_1']:.3f} train={r.get('train_seconds')}s match={r.get('match_seconds')}s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=None, help="DeepSeqSLAM cross-entropy epochs after the imprinted start (default 0 in every position mode)")
     ap.add_argument("--augment", type=int, default=None, help="augmented reference copies (default 8 patchnorm, 0 onnx)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--odometry-noise", type=float, default=1.0,
+                    help="multiply every simulated wheel-odometry noise term (slam.positions.OdometryNoise) by this")
     ap.add_argument("--tunnels", choices=("include", "exclude"), default="include")
     ap.add_argument("--cache", default=str(Path.home() / ".cache" / "deepseqslam" / "descriptors"))
     ap.add_argument("--no-cache", action="store_true")

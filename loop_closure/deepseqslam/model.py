@@ -101,10 +101,15 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
 
 
 @torch.no_grad()
-def head_topk(net: DeepSeqNet, h: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+def head_topk(net: DeepSeqNet, h: torch.Tensor, k: int,
+              extra_logits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Top-k places of hidden states h (B, H) -> (indices (B, k) int64, softmax probabilities
-    (B, k) float32). (torch's fused softmax is faster here than logsumexp + exp of the top-k.)"""
-    prob = torch.softmax(torch.addmm(net.head.bias, h, net.head.weight.t()), dim=1)  # (B, N)
+    (B, k) float32); extra_logits (B, N) are added before the softmax (e.g. the motion term).
+    (torch's fused softmax is faster here than logsumexp + exp of the top-k.)"""
+    logits = torch.addmm(net.head.bias, h, net.head.weight.t())  # (B, N)
+    if extra_logits is not None:
+        logits += extra_logits
+    prob = torch.softmax(logits, dim=1)
     k = min(k, prob.shape[1])
     # max is several times cheaper than topk on 35,768-wide rows
     top, idx = prob.max(dim=1, keepdim=True) if k == 1 else prob.topk(k, dim=1)

@@ -32,6 +32,7 @@ import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import TopKMatches, row_blocks
+from loop_closure.deepseqslam.windows import window_shapes
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +45,18 @@ DEFAULT_POSITION_SCALE = {"absolute": 1.0, "relative": 1000.0}
 # frames, no copies, ds 2 gt: gain 0 -> 0.40). Exact-place train accuracy falls with the gain
 # (0.76 / 0.75 / 0.69 / 0.57 at ds 2): steeper steps tie neighbouring frames, e.g. station stops.
 DEFAULT_POSITION_GAIN = 10.0
+# Window-shape likelihood for relative (odometry) positions: the logits get
+# -|s_q - s_r|^2 / (2 sigma^2 ds), s = the window's path relative to its first frame, chord along
+# +x (``windows.relative_to_window``), sigma in metres RMS per window point. "auto" calibrates it
+# per query window from its best-fitting reference shape: 2 sigma_q^2 = min_r |s_q - s_r|^2 /
+# (MOTION_AUTO_K ds) (at least 1 m^2), so a query whose odometry fits nothing well leans on
+# appearance. Nordland summer->winter, full route, ds 10, simulated wheel odometry x 0.5 / 1 / 2 /
+# 4 / 8 its default noise, AUC: auto (K 2) 0.947 / 0.916 / 0.844 / 0.731 / 0.548; K 1: 0.933 /
+# 0.885 / 0.808 / 0.716 / 0.587; K 10 (= ds, independent points) 0.950 / 0.939 / 0.879 / 0.642 /
+# 0.328; fixed sigma 5 m: 0.909 at x1, 0.469 at x4; vision alone 0.473.
+DEFAULT_MOTION_SIGMA_M = "auto"
+MOTION_AUTO_K = 2.0
+MOTION_FLOOR_M2 = 1.0
 
 
 @dataclass
@@ -73,6 +86,7 @@ class DeepSeqSLAMSettings:
     position_gain: float | None = None  # tanh units per km (absolute positions); None: by frame
     imprint: bool | None = None
     imprint_scale: float = 30.0
+    motion_sigma_m: float | str | None = None  # relative positions: window-shape term, metres or "auto"; 0: off
     extra: dict = field(default_factory=dict)
 
 
@@ -109,6 +123,13 @@ class DeepSeqSLAM:
         absolute = s.position_frame == "absolute"
         if s.position_gain is None:
             s.position_gain = DEFAULT_POSITION_GAIN if absolute else 0.0
+        if s.motion_sigma_m is None:
+            s.motion_sigma_m = DEFAULT_MOTION_SIGMA_M if s.position_frame == "relative" else 0.0
+        elif s.motion_sigma_m != "auto" and not (isinstance(s.motion_sigma_m, (int, float)) and s.motion_sigma_m >= 0):
+            raise ValueError(f"motion_sigma_m must be 'auto' or metres >= 0, got {s.motion_sigma_m!r}")
+        elif s.motion_sigma_m and s.position_frame != "relative":
+            raise ValueError(f"motion_sigma_m={s.motion_sigma_m!r} needs position_frame='relative' (odometry), "
+                             f"got {s.position_frame!r}")
         if s.imprint is None:
             s.imprint = True
         if s.integrator_init is None:
@@ -124,6 +145,7 @@ class DeepSeqSLAM:
         self.proj: np.ndarray | None = None
         self.norm = None
         self.ref_positions: np.ndarray | None = None
+        self.ref_shapes: np.ndarray | None = None  # (N, 2 ds) reference window shapes (motion term)
         self.train_result = None
 
     # -- preprocessing --------------------------------------------------------------------------
@@ -202,6 +224,7 @@ class DeepSeqSLAM:
             bank = np.concatenate([bank, self._features(aug)], axis=0)
         self.norm = None if p is None else PositionNormalizer(s.position_frame, float(s.position_scale)).fit(p)
         self.ref_positions = p
+        self.ref_shapes = None if not s.motion_sigma_m else window_shapes(p, self.ds)
         mcfg = ModelConfig(bank.shape[2], 0 if p is None else 2, s.hidden, len(d), s.input_dropout)
         tcfg = TrainConfig(epochs=s.epochs, lr=s.lr, batch_size=s.batch_size, weight_decay=s.weight_decay,
                            seed=s.seed, device=s.device, label_sigma=s.label_sigma, label_radius=s.label_radius,
@@ -226,8 +249,9 @@ class DeepSeqSLAM:
             raise RuntimeError("DeepSeqSLAM: call fit() or load() first")
 
     def _states(self, descriptors: np.ndarray, positions: np.ndarray | None):
-        """Yield (row_start, last hidden states (B, H) torch float32) of the windows ending at
-        each query frame, in blocks of ``block_rows`` (``model.window_states``)."""
+        """Yield (row_start, last hidden states (B, H), motion logits (B, N) or None) of the windows
+        ending at each query frame, in blocks of ``block_rows`` (``model.window_states``); torch
+        float32."""
         import torch
 
         from loop_closure.deepseqslam.model import input_projection, window_states
@@ -240,18 +264,34 @@ class DeepSeqSLAM:
         p = self._check_positions(positions, len(d), "match")
         dev = next(self.net.parameters()).device
         xp = input_projection(self.net, torch.from_numpy(self._features(d)).to(dev))
+        shapes = None if self.ref_shapes is None else torch.from_numpy(self.ref_shapes).to(dev)
+        shapes_sq = None if shapes is None else (shapes * shapes).sum(dim=1)
         for a, b in row_blocks(len(d), self.block_rows):
             idx = window_indices(len(d), self.ds, np.arange(a, b))
             pos = None if p is None else torch.from_numpy(self.norm(p[idx])).to(dev)
-            yield a, window_states(self.net, xp, torch.from_numpy(idx).to(dev), pos)
+            h = window_states(self.net, xp, torch.from_numpy(idx).to(dev), pos)
+            motion = None
+            if shapes is not None:
+                # -|s_q - s_r|^2 / (2 sigma^2 ds) for every reference window r: one (B, 2ds) x (2ds, N) product
+                sq = torch.from_numpy(window_shapes(p, self.ds, idx)).to(dev)
+                motion = torch.addmm(shapes_sq[None, :] + (sq * sq).sum(dim=1, keepdim=True), sq, shapes.t(), alpha=-2.0)
+                motion.clamp_(min=0.0).div_(self.ds)  # mean squared distance per window point
+                sigma = self.settings.motion_sigma_m
+                if sigma == "auto":
+                    best = motion.min(dim=1, keepdim=True).values.clamp_(min=MOTION_FLOOR_M2)
+                    motion.div_(best.div_(-MOTION_AUTO_K))
+                else:
+                    motion.mul_(-1.0 / (2.0 * float(sigma) ** 2))
+            yield a, h, motion
 
     def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):
         """Yield (row_start, probabilities (B, N) float32) over the query traversal."""
         import torch
 
         with torch.no_grad():
-            for a, h in self._states(descriptors, positions):
-                yield a, torch.softmax(self.net.head(h), dim=1).cpu().numpy()
+            for a, h, motion in self._states(descriptors, positions):
+                logits = self.net.head(h)
+                yield a, torch.softmax(logits if motion is None else logits + motion, dim=1).cpu().numpy()
 
     def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
         """Scores (M, N) float32: softmax probabilities of the window ending at each query frame
@@ -268,8 +308,8 @@ class DeepSeqSLAM:
         m = len(descriptors)
         idx = np.zeros((m, min(k, self.places)), np.int64)
         sc = np.zeros(idx.shape, np.float32)
-        for a, h in self._states(descriptors, positions):
-            bi, bs = head_topk(self.net, h, k)
+        for a, h, motion in self._states(descriptors, positions):
+            bi, bs = head_topk(self.net, h, k, motion)
             idx[a:a + len(h)], sc[a:a + len(h)] = bi.cpu().numpy(), bs.cpu().numpy()
         return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
 
@@ -294,7 +334,7 @@ class DeepSeqSLAM:
         path.parent.mkdir(parents=True, exist_ok=True)
         state = {"format": "deepseqslam-v1", "model": self.net.state_dict(), "model_config": self.net.cfg.to_json(),
                  "settings": asdict(self.settings), "mean": self.mean, "proj": self.proj,
-                 "norm": None if self.norm is None else self.norm.to_json(),
+                 "norm": None if self.norm is None else self.norm.to_json(), "ref_shapes": self.ref_shapes,
                  "train": None if self.train_result is None else asdict(self.train_result)}
         tmp = path.with_name(path.name + ".tmp")
         torch.save(state, tmp)
@@ -319,4 +359,6 @@ class DeepSeqSLAM:
         obj.mean = np.asarray(state["mean"], dtype=np.float32)
         obj.proj = None if state["proj"] is None else np.asarray(state["proj"], dtype=np.float32)
         obj.norm = None if state["norm"] is None else PositionNormalizer.from_json(state["norm"])
+        shapes = state.get("ref_shapes")
+        obj.ref_shapes = None if shapes is None else np.asarray(shapes, dtype=np.float32)
         return obj

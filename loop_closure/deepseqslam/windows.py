@@ -82,3 +82,13 @@ def relative_to_window(w: np.ndarray) -> np.ndarray:
     ang = np.where(np.linalg.norm(chord, axis=1) > 1.0, np.arctan2(chord[:, 1], chord[:, 0]), 0.0)
     c, s = np.cos(-ang)[:, None], np.sin(-ang)[:, None]
     return np.stack([c * rel[..., 0] - s * rel[..., 1], s * rel[..., 0] + c * rel[..., 1]], axis=-1)
+
+
+def window_shapes(positions: np.ndarray, ds: int, idx: np.ndarray | None = None) -> np.ndarray:
+    """(B, 2 ds) float32 metres: each window's path relative to its first frame with its chord on
+    +x (``relative_to_window``), flattened; positions (N, 2); idx (B, ds) windows (default: the
+    window ending at every frame). Compared between traversals by Euclidean distance, this is
+    DeepSeqSLAM's motion term: odometry's shape over the window, never an absolute position."""
+    p = np.asarray(positions, dtype=np.float64)
+    idx = window_indices(len(p), ds) if idx is None else idx
+    return relative_to_window(p[idx]).reshape(len(idx), -1).astype(np.float32)

@@ -146,7 +146,7 @@ def test_fast_window_inference_equals_torch_lstm(positions):
 
     desc = _traversal(n=50, d=16, seed=3)
     xy = np.cumsum(np.random.default_rng(4).normal(size=(50, 2)), axis=0) * 50.0
-    m = _small(epochs=3, position_frame="relative" if positions else None)
+    m = _small(epochs=3, position_frame="relative" if positions else None, motion_sigma_m=0.0 if positions else None)
     m.fit(desc, xy if positions else None)
     feats = m._features(desc)
     idx = window_indices(len(desc), m.ds)

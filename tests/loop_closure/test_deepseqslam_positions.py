@@ -94,3 +94,48 @@ def test_jittered_windows_end_at_the_target_and_go_back_in_time():
     assert np.all(np.diff(w, axis=1) >= 0) and np.all(np.diff(w, axis=1) <= 2)
     assert np.any(np.diff(w, axis=1) != 1)
     np.testing.assert_array_equal(jittered_windows(end, 6, rng, 100, 0), window_indices(100, 6, end))
+
+
+def test_odometry_motion_term_names_places_when_appearance_cannot():
+    """Aliased appearance (every place looks alike, as in a tunnel: one descriptor plus noise),
+    odometry drifting in its own frame: the window-shape term names the place, the LSTM alone
+    cannot."""
+    pytest.importorskip("torch")
+    from loop_closure.deepseqslam import DeepSeqSLAM
+
+    xy = _track(300, seed=3)
+    rng = np.random.default_rng(0)
+    ref_desc, qry_desc = (rng.normal(size=32) + 0.01 * rng.normal(size=(2, 300, 32))).astype(np.float32)
+    ref_odo = simulate_odometry(xy, seed=1)
+    qry_odo = _rotate(simulate_odometry(xy, seed=2), 1.0) + 5000.0  # another odometry frame
+    hits = {}
+    for sigma in (0.0, 5.0, "auto"):
+        m = DeepSeqSLAM(ds=10, hidden=512, whiten=None, position_frame="relative", motion_sigma_m=sigma)
+        m.fit(ref_desc, ref_odo)
+        top = m.match_topk(qry_desc, qry_odo, k=1)
+        hits[sigma] = float(np.mean(np.abs(top.idx[10:, 0] - np.arange(10, 300)) <= 2))
+        if sigma:
+            scores = m.match(qry_desc, qry_odo)  # the full matrix agrees with the streamed top-1
+            np.testing.assert_array_equal(scores.argmax(axis=1), top.idx[:, 0])
+    # auto is calibrated per query, so pure-noise appearance logits still compete with it
+    assert hits[5.0] >= 0.85 and hits["auto"] >= 0.75, hits
+    assert hits[0.0] < 0.2, hits
+
+
+def test_motion_term_survives_save_load_and_needs_relative_positions(tmp_path):
+    pytest.importorskip("torch")
+    from loop_closure.deepseqslam import DeepSeqSLAM
+
+    xy = _track(60, seed=4)
+    desc = np.random.default_rng(1).normal(size=(60, 16)).astype(np.float32)
+    m = DeepSeqSLAM(ds=5, hidden=32, whiten=None, position_frame="relative")
+    assert m.settings.motion_sigma_m == "auto"  # on by default for odometry positions
+    m.fit(desc, xy)
+    m.save(tmp_path / "m.pt")
+    back = DeepSeqSLAM.load(tmp_path / "m.pt")
+    np.testing.assert_allclose(back.match(desc, xy), m.match(desc, xy), rtol=1e-5, atol=1e-7)
+    assert DeepSeqSLAM(ds=5, hidden=32, whiten=None).settings.motion_sigma_m == 0.0
+    for bad in ({"position_frame": "absolute", "motion_sigma_m": 5.0}, {"position_frame": "relative", "motion_sigma_m": -1.0},
+                {"position_frame": "relative", "motion_sigma_m": "loose"}):
+        with pytest.raises(ValueError, match="motion_sigma_m"):
+            DeepSeqSLAM(ds=5, **bad)
