@@ -142,17 +142,17 @@ def run(args) -> list[dict]:
     return rows
 
 
-def odometry_only(ref_xy: np.ndarray, qry_xy: np.ndarray, ds: int, sigma: float):
-    """Top-10 places by DeepSeqSLAM's motion term alone: softmax over -|s_q - s_r|^2 / (2 sigma^2 ds)."""
+def odometry_only(ref_xy: np.ndarray, qry_xy: np.ndarray, ds: int, sigma):
+    """Top-10 places by DeepSeqSLAM's motion term alone (softmax of ``recognizer.motion_logits``)."""
+    import torch
+
+    from loop_closure.deepseqslam.recognizer import motion_logits
     from loop_closure.deepseqslam.windows import window_shapes
     from loop_closure.matching import TopKMatches, topk_rows
 
-    a, b = window_shapes(ref_xy, ds).astype(np.float64), window_shapes(qry_xy, ds).astype(np.float64)
-    d2 = (b * b).sum(1)[:, None] - 2.0 * b @ a.T + (a * a).sum(1)[None, :]
-    logit = -d2 / (2.0 * sigma ** 2 * ds)
-    p = np.exp(logit - logit.max(axis=1, keepdims=True))
-    p /= p.sum(axis=1, keepdims=True)
-    idx, sc = topk_rows(p.astype(np.float32), 10)
+    a, b = torch.from_numpy(window_shapes(ref_xy, ds)), torch.from_numpy(window_shapes(qry_xy, ds))
+    p = torch.softmax(motion_logits(b, a, (a * a).sum(dim=1), ds, sigma), dim=1).numpy()
+    idx, sc = topk_rows(p, 10)
     return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
 
 

@@ -47,14 +47,17 @@ DEFAULT_POSITION_SCALE = {"absolute": 1.0, "relative": 1000.0}
 DEFAULT_POSITION_GAIN = 10.0
 # Window-shape likelihood for relative (odometry) positions: the logits get
 # -|s_q - s_r|^2 / (2 sigma^2 ds), s = the window's path relative to its first frame, chord along
-# +x (``windows.relative_to_window``), sigma in metres RMS per window point. "auto" calibrates it
-# per query window from its best-fitting reference shape: 2 sigma_q^2 = min_r |s_q - s_r|^2 /
-# (MOTION_AUTO_K ds) (at least 1 m^2), so a query whose odometry fits nothing well leans on
-# appearance. Nordland summer->winter, full route, ds 10, simulated wheel odometry x 0.5 / 1 / 2 /
-# 4 / 8 its default noise, AUC: auto (K 2) 0.947 / 0.916 / 0.844 / 0.731 / 0.548; K 1: 0.933 /
-# 0.885 / 0.808 / 0.716 / 0.587; K 10 (= ds, independent points) 0.950 / 0.939 / 0.879 / 0.642 /
-# 0.328; fixed sigma 5 m: 0.909 at x1, 0.469 at x4; vision alone 0.473.
-DEFAULT_MOTION_SIGMA_M = "auto"
+# +x (``windows.relative_to_window``), sigma in metres RMS per window point. Nordland
+# summer->winter, full route, simulated wheel odometry x 1 / 2 / 4 / 8 its default noise
+# (``slam.positions.OdometryNoise``), AUC (vision alone: ds 2 0.201, ds 10 0.473):
+#   ds 10: sigma 5 m 0.909 / 0.836 / 0.469 / 0.117; 10 m 0.872 / 0.847 / 0.639 / 0.273;
+#          20 m 0.796 / 0.787 / 0.721 / 0.471
+#   ds 2:  sigma 5 m 0.334 / 0.304 / 0.234 / 0.150; 10 m 0.298 / 0.291 / 0.263 / 0.206
+# 10 m never fell below vision alone up to x4 noise: the default; set it to your odometry's error
+# over a window. "auto" calibrates sigma per query window from its best-fitting reference shape,
+# 2 sigma_q^2 = min_r |s_q - s_r|^2 / (MOTION_AUTO_K ds) (at least 1 m^2): at ds 10 0.916 / 0.844
+# / 0.731 / 0.548, but at ds 2 (one step length: many windows fit it exactly) 0.196, below vision.
+DEFAULT_MOTION_SIGMA_M = 10.0
 MOTION_AUTO_K = 2.0
 MOTION_FLOOR_M2 = 1.0
 
@@ -88,6 +91,22 @@ class DeepSeqSLAMSettings:
     imprint_scale: float = 30.0
     motion_sigma_m: float | str | None = None  # relative positions: window-shape term, metres or "auto"; 0: off
     extra: dict = field(default_factory=dict)
+
+
+def motion_logits(q_shapes, ref_shapes, ref_sq, ds: int, sigma: float | str):
+    """The motion term (B, N) torch float32 of query window shapes (B, 2 ds) against reference
+    window shapes (N, 2 ds) (``windows.window_shapes``; ref_sq = their squared norms (N,)):
+    -|s_q - s_r|^2 / (2 sigma^2 ds), sigma in metres or "auto" (see DEFAULT_MOTION_SIGMA_M).
+    One (B, 2ds) x (2ds, N) product: negligible beside the classifier's (B, H) x (H, N)."""
+    import torch
+
+    d2 = torch.addmm(ref_sq[None, :] + (q_shapes * q_shapes).sum(dim=1, keepdim=True), q_shapes, ref_shapes.t(),
+                     alpha=-2.0)
+    d2.clamp_(min=0.0).div_(ds)  # mean squared distance per window point
+    if sigma == "auto":
+        best = d2.min(dim=1, keepdim=True).values.clamp_(min=MOTION_FLOOR_M2)
+        return d2.div_(best.div_(-MOTION_AUTO_K))
+    return d2.mul_(-1.0 / (2.0 * float(sigma) ** 2))
 
 
 class DeepSeqSLAM:
@@ -272,16 +291,8 @@ class DeepSeqSLAM:
             h = window_states(self.net, xp, torch.from_numpy(idx).to(dev), pos)
             motion = None
             if shapes is not None:
-                # -|s_q - s_r|^2 / (2 sigma^2 ds) for every reference window r: one (B, 2ds) x (2ds, N) product
                 sq = torch.from_numpy(window_shapes(p, self.ds, idx)).to(dev)
-                motion = torch.addmm(shapes_sq[None, :] + (sq * sq).sum(dim=1, keepdim=True), sq, shapes.t(), alpha=-2.0)
-                motion.clamp_(min=0.0).div_(self.ds)  # mean squared distance per window point
-                sigma = self.settings.motion_sigma_m
-                if sigma == "auto":
-                    best = motion.min(dim=1, keepdim=True).values.clamp_(min=MOTION_FLOOR_M2)
-                    motion.div_(best.div_(-MOTION_AUTO_K))
-                else:
-                    motion.mul_(-1.0 / (2.0 * float(sigma) ** 2))
+                motion = motion_logits(sq, shapes, shapes_sq, self.ds, self.settings.motion_sigma_m)
             yield a, h, motion
 
     def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):

@@ -129,7 +129,7 @@ def test_motion_term_survives_save_load_and_needs_relative_positions(tmp_path):
     xy = _track(60, seed=4)
     desc = np.random.default_rng(1).normal(size=(60, 16)).astype(np.float32)
     m = DeepSeqSLAM(ds=5, hidden=32, whiten=None, position_frame="relative")
-    assert m.settings.motion_sigma_m == "auto"  # on by default for odometry positions
+    assert m.settings.motion_sigma_m == 10.0  # on by default for odometry positions
     m.fit(desc, xy)
     m.save(tmp_path / "m.pt")
     back = DeepSeqSLAM.load(tmp_path / "m.pt")
