@@ -84,9 +84,31 @@ def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int
     top = rec.match_topk(query, None, k=1)
     seconds = time.perf_counter() - t0
     hit = float(np.mean(top.idx[:, 0] == np.arange(frames)))
-    return {"method": method, "frames": frames, "seconds": round(seconds, 2), "peak_rss_mb": round(_peak_rss_mb(), 1),
-            "train_seconds": round(train_s, 2), "dim": dim, "ds": 1 if method == "single" else ds,
-            "threads": threads, "params": params, "top1_hit_rate": round(hit, 4)}
+    rec_out = {"method": method, "frames": frames, "seconds": round(seconds, 2), "peak_rss_mb": round(_peak_rss_mb(), 1),
+               "train_seconds": round(train_s, 2), "dim": dim, "ds": 1 if method == "single" else ds,
+               "threads": threads, "params": params, "top1_hit_rate": round(hit, 4)}
+    if method == "deepseqslam":
+        rec_out.update(_flop_budget(rec, frames, ds))
+    return rec_out
+
+
+def _flop_budget(rec, frames: int, ds: int) -> dict:
+    """DeepSeqSLAM's matching is dense linear algebra: its multiply-add count and the GEMM rate this
+    process gets on a classifier-shaped product measured right after matching (the machine is
+    shared, so the rate is measured, not assumed): what an ideal implementation would take here."""
+    import torch
+
+    h, n, k = rec.net.cfg.hidden, rec.places, rec.net.cfg.descriptor_dim
+    head = 2.0 * frames * n * h
+    lstm = 2.0 * frames * (k * 4 * h + (ds - 1) * h * 4 * h)  # input projection once per frame
+    a, b = torch.randn(1024, h), torch.randn(h, n)
+    a @ b
+    t0 = time.perf_counter()
+    for _ in range(3):
+        a @ b
+    rate = 3 * 2.0 * 1024 * h * n / (time.perf_counter() - t0)
+    return {"gflop": round((head + lstm) / 1e9, 1), "gflop_head": round(head / 1e9, 1),
+            "gemm_gflops_measured": round(rate / 1e9, 1), "seconds_at_gemm_rate": round((head + lstm) / rate, 2)}
 
 
 def main(argv: list[str] | None = None) -> int:
