@@ -15,8 +15,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from slam.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -69,11 +67,9 @@ def _check_device(device: str) -> None:
 
 def reference_inputs(req: TrainRequest):
     """(dataset, descriptors (N, D), PositionInput, augmented (A, N, D) | None) of the reference."""
-    from loop_closure.deepseqslam.augment import augmented_descriptors
-    from loop_closure.descriptors import create_descriptor
     from slam.datasets.registry import open_sequence
     from slam.positions import make_positions
-    from slam.vpr_run import VprOptions, traversal_descriptors
+    from slam.vpr_run import VprOptions, reference_augmentation, traversal_descriptors
 
     ds = open_sequence(req.sequence, req.data_root)
     n = len(ds) if req.frames is None else min(int(req.frames), len(ds))
@@ -84,18 +80,8 @@ def reference_inputs(req: TrainRequest):
     pos = make_positions(req.positions, ds, seed=req.seed) if req.positions != "none" else make_positions("none")
     if pos.positions is not None:
         pos = type(pos)(pos.mode, pos.positions[:n], pos.frame, pos.sigma)
-    aug = None
-    if req.augment > 0:
-        images = [_image(ds[i]) for i in range(n)]
-        aug = augmented_descriptors(create_descriptor(req.descriptor, **req.descriptor_params), images, req.augment, req.seed)
+    aug = reference_augmentation(ds, req.descriptor, req.descriptor_params, n, req.augment, req.seed)
     return ds, desc, pos, aug
-
-
-def _image(frame) -> np.ndarray:
-    for name in ("rgb", "left"):
-        if name in frame.images:
-            return frame.images[name]
-    return next(iter(frame.images.values()))
 
 
 def _weights_agree(net) -> bool | None:
