@@ -43,7 +43,7 @@ def _peak_rss_mb() -> float:
 
 
 def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int, seqslam_metric: str,
-            block_rows: int, pca: int | None) -> dict:
+            block_rows: int, pca: int | None, head_rank: int = 0) -> dict:
     """Fit + match_topk of one method in this process -> the JSON record."""
     import numpy as np
 
@@ -73,7 +73,7 @@ def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int
         torch.set_num_threads(threads)
         from loop_closure.deepseqslam import DeepSeqSLAM
 
-        params = {"epochs": 0, "hidden": 512}
+        params = {"epochs": 0, "hidden": 512, "head_rank": head_rank}
         rec = DeepSeqSLAM(ds=ds, **params)
     else:
         raise ValueError(f"unknown method {method!r}")
@@ -123,12 +123,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pca", type=int, default=512,
                     help="baselines project descriptors onto this many principal axes (0: off); DeepSeqSLAM whitens to 512 itself")
     ap.add_argument("--seqslam-metric", default="euclidean", choices=("euclidean", "sad", "cosine"))
+    ap.add_argument("--head-rank", type=int, default=0,
+                    help="DeepSeqSLAM two-stage approximate classifier in this many dims (0: exact, the default)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         _limit_threads(a.threads)
-        rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows, a.pca or None)
+        rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows, a.pca or None,
+                      a.head_rank)
         print(json.dumps(rec), flush=True)
         return 0
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
@@ -148,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         cmd = [sys.executable, __file__, "--child", m, "--frames", str(a.frames), "--dim", str(a.dim), "--ds", str(a.ds),
                "--threads", str(a.threads), "--seed", str(a.seed), "--block-rows", str(a.block_rows),
-               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca)]
+               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca), "--head-rank", str(a.head_rank)]
         # A fresh process per method: its peak RSS is that method's alone.
         p = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if p.returncode != 0:

@@ -114,3 +114,45 @@ def head_topk(net: DeepSeqNet, h: torch.Tensor, k: int,
     # max is several times cheaper than topk on 35,768-wide rows
     top, idx = prob.max(dim=1, keepdim=True) if k == 1 else prob.topk(k, dim=1)
     return idx, top
+
+
+@dataclass(frozen=True)
+class CoarseHead:
+    """The classifier projected onto its top principal directions, for two-stage matching:
+    basis (H, r) and projected weights (N, r) (``coarse_head``)."""
+
+    basis: torch.Tensor
+    weight: torch.Tensor
+
+
+@torch.no_grad()
+def coarse_head(net: DeepSeqNet, rank: int) -> CoarseHead:
+    """Top-``rank`` principal directions of the head's rows (eigenvectors of W^T W, H x H)."""
+    w = net.head.weight
+    _, vecs = torch.linalg.eigh(w.t() @ w)
+    basis = vecs[:, -rank:].contiguous()
+    return CoarseHead(basis, (w @ basis).contiguous())
+
+
+@torch.no_grad()
+def head_topk_two_stage(net: DeepSeqNet, h: torch.Tensor, k: int, coarse: CoarseHead, candidates: int = 32,
+                        extra_logits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Approximate ``head_topk``: logits of all N places in the r-dim projection ((B, r) x (r, N):
+    H / r times fewer multiply-adds), exact logits for the best ``candidates`` of each row, top-k
+    among those. The softmax denominator uses the exact logits of the candidates and the
+    projected ones elsewhere. Exact whenever the true top-k are among the candidates."""
+    bias = net.head.bias
+    logits = torch.addmm(bias, h @ coarse.basis, coarse.weight.t())  # (B, N), approximate
+    if extra_logits is not None:
+        logits += extra_logits
+    c = min(max(candidates, k), logits.shape[1])
+    cand = logits.topk(c, dim=1).indices  # (B, C)
+    exact = torch.einsum("bh,bch->bc", h, net.head.weight[cand]) + bias[cand]
+    if extra_logits is not None:
+        exact += extra_logits.gather(1, cand)
+    approx = logits.gather(1, cand)
+    top = torch.maximum(logits.max(dim=1, keepdim=True).values, exact.max(dim=1, keepdim=True).values)
+    total = (logits - top).exp_().sum(dim=1, keepdim=True) - (approx - top).exp().sum(dim=1, keepdim=True) \
+        + (exact - top).exp().sum(dim=1, keepdim=True)
+    best, order = exact.topk(min(k, c), dim=1)
+    return cand.gather(1, order), (best - top).exp_() / total

@@ -90,6 +90,8 @@ class DeepSeqSLAMSettings:
     imprint: bool | None = None
     imprint_scale: float = 30.0
     motion_sigma_m: float | str | None = None  # relative positions: window-shape term, metres or "auto"; 0: off
+    head_rank: int = 0  # > 0: two-stage approximate matching in this many dims (model.head_topk_two_stage)
+    head_candidates: int = 32
     extra: dict = field(default_factory=dict)
 
 
@@ -313,14 +315,20 @@ class DeepSeqSLAM:
 
     def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
         """Top-k places per query frame without holding (M, N): blocks of ``block_rows`` rows;
-        scores = softmax probabilities, confidence = top-1 probability."""
-        from loop_closure.deepseqslam.model import head_topk
+        scores = softmax probabilities, confidence = top-1 probability. With ``head_rank`` > 0 the
+        classifier runs in two stages (approximate; see ``model.head_topk_two_stage``)."""
+        from loop_closure.deepseqslam.model import coarse_head, head_topk, head_topk_two_stage
 
         m = len(descriptors)
         idx = np.zeros((m, min(k, self.places)), np.int64)
         sc = np.zeros(idx.shape, np.float32)
+        s = self.settings
+        coarse = coarse_head(self.net, s.head_rank) if 0 < s.head_rank < self.net.cfg.hidden else None
         for a, h, motion in self._states(descriptors, positions):
-            bi, bs = head_topk(self.net, h, k, motion)
+            if coarse is None:
+                bi, bs = head_topk(self.net, h, k, motion)
+            else:
+                bi, bs = head_topk_two_stage(self.net, h, k, coarse, s.head_candidates, motion)
             idx[a:a + len(h)], sc[a:a + len(h)] = bi.cpu().numpy(), bs.cpu().numpy()
         return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
 
