@@ -1,10 +1,15 @@
 """Delta Descriptors (Garg, Harwood, Milford, RA-L/IROS 2020): how a descriptor changes over time.
 
-The delta descriptor of frame t is the mean descriptor over the newest L/2 frames minus the mean
-over the L/2 frames before them (the paper's smoothed difference, computed causally so that it
-can run online: the window ends at t). Frames whose delta is all zero use the raw descriptor, as
-the authors' code does. Matching is by cosine distance; optionally the distances are summed along
-the diagonal over ``ds`` frames (sequence score, velocity 1).
+The delta descriptor is the change of the descriptor over a window of L frames: (2/L) times the
+sum over the newer half minus the sum over the older half. Default (``mode="centred"``, the
+authors' code, oravus/DeltaDescriptors ``ops.py``): np.convolve(..., "same") of each dimension
+with that kernel, i.e. the window is centred on frame t (frames t-L/2 .. t+L/2-1 for even L) and
+zero-padded at both ends of the traversal; a frame whose delta's entries sum to exactly 0 takes
+the raw descriptor ("a forced fix for zero-sum delta descs"). ``mode="causal"``: the newest L/2
+frames minus the L/2 before, ending at t (runs online; the start repeats frame 0), all-zero deltas
+take the raw descriptor. Matching is by cosine distance (the best match's distance is the PR
+confidence, as the authors' code); optionally the distances are summed along the diagonal over
+``ds`` frames (sequence score, velocity 1).
 """
 
 from __future__ import annotations
@@ -28,15 +33,41 @@ from loop_closure.single import _as_2d
 log = logging.getLogger(__name__)
 
 
-def delta_descriptors(descriptors: np.ndarray, window: int) -> np.ndarray:
-    """Causal delta descriptors of a traversal.
+MODES = ("centred", "causal")
 
-    descriptors: (N, D), in traversal order; window: L >= 2 frames (L/2 newest minus L/2 before).
-    Returns (N, D) float32. The first frames repeat frame 0 backwards in time (no data before).
+
+def delta_descriptors(descriptors: np.ndarray, window: int, mode: str = "centred") -> np.ndarray:
+    """Delta descriptors of a traversal (see the module doc for the two modes).
+
+    descriptors: (N, D), in traversal order; window: L >= 2 frames. Returns (N, D) float32.
     """
     x = _as_2d(descriptors, "descriptors").astype(np.float64)
     if window < 2:
         raise ValueError(f"delta window must be >= 2 frames, got {window}")
+    if mode not in MODES:
+        raise ValueError(f"unknown delta mode {mode!r}; choose from {', '.join(MODES)}")
+    if mode == "causal":
+        return _causal_delta(x, window)
+    n, w = len(x), int(window)
+    # Running sums (float64, exact for integer-valued descriptors) instead of a per-dimension
+    # np.convolve: the "same" output t is the full convolution at t + (L-1)//2, whose kernel puts
+    # +2/L on the L//2 newest frames and -2/L on the L - L//2 before; outside 0..N-1 is zero.
+    c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    end = np.arange(n) + (w - 1) // 2  # newest frame of the window (full-convolution index)
+
+    def window_sum(first: np.ndarray, last: np.ndarray) -> np.ndarray:  # sum of x[first..last], clipped
+        return c[np.clip(last + 1, 0, n)] - c[np.clip(first, 0, n)]
+
+    newer = window_sum(end - w // 2 + 1, end)
+    older = window_sum(end - w + 1, end - w // 2)
+    d = newer - older
+    zero = d.sum(axis=1) == 0  # the authors' test (on the unscaled sums, exact for integer input)
+    d *= 2.0 / w
+    d[zero] = x[zero]
+    return d.astype(np.float32)
+
+
+def _causal_delta(x: np.ndarray, window: int) -> np.ndarray:
     h = window // 2
     n = len(x)
     # Running sums (float64) so each half-window mean is O(1) per frame.
@@ -54,7 +85,8 @@ def delta_descriptors(descriptors: np.ndarray, window: int) -> np.ndarray:
 class DeltaDescriptors(StreamingRecognizer):
     """Delta Descriptors place recognizer (positions are ignored).
 
-    ds: sequence length; window: delta window L (default ds, at least 2); sequential: also sum the
+    ds: sequence length; window: delta window L (default ds, at least 2); mode: "centred" (the
+    authors' code) or "causal" (online, see the module doc); sequential: also sum the
     cosine distances over ds frames along the diagonal. Scores: cosine similarity (or minus the
     mean cosine distance along the sequence when sequential), higher is better. pca: reduce the
     descriptors to this many principal axes of the reference first (faster matching).
@@ -64,12 +96,15 @@ class DeltaDescriptors(StreamingRecognizer):
 
     def __init__(
         self, ds: int = 10, window: int | None = None, sequential: bool = False, block_rows: int = DEFAULT_BLOCK_ROWS,
-        pca: int | None = None,
+        pca: int | None = None, mode: str = "centred",
     ) -> None:
         if ds < 1:
             raise ValueError(f"ds must be >= 1, got {ds}")
         self.ds = int(ds)
         self.window = max(2, int(window if window is not None else ds))
+        if mode not in MODES:
+            raise ValueError(f"unknown delta mode {mode!r}; choose from {', '.join(MODES)}")
+        self.mode = mode
         self.sequential = bool(sequential)
         self.block_rows = int(block_rows)
         self.pca = pca
@@ -79,13 +114,13 @@ class DeltaDescriptors(StreamingRecognizer):
         """descriptors: (N, D) reference traversal, in order."""
         d = _as_2d(descriptors, "reference descriptors")
         # The delta is linear in the descriptor, so projecting first gives the projected delta.
-        self._ref = l2_normalize(delta_descriptors(self._fit_projection(d, self.pca), self.window))
+        self._ref = l2_normalize(delta_descriptors(self._fit_projection(d, self.pca), self.window, self.mode))
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()
         q = _as_2d(descriptors, "query descriptors")
         q = self._project_query(q)
-        q = l2_normalize(delta_descriptors(q, self.window))
+        q = l2_normalize(delta_descriptors(q, self.window, self.mode))
         if q.shape[1] != ref.shape[1]:
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
         offsets = np.arange(self.ds)[None, :]

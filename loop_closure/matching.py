@@ -208,3 +208,60 @@ class StreamingRecognizer:
         if self._ref is None:
             raise RuntimeError(f"{self.name}: call fit() with the reference descriptors first")
         return self._ref
+
+
+def move_offsets(ds: int, vmin: float, vmax: float) -> np.ndarray:
+    """Reference offsets of OpenSeqSLAM's trajectories over ds + 1 frames (k = 0..ds).
+
+    OpenSeqSLAM searches one velocity per whole-frame move over the window, v = move / ds for
+    move = floor(vmin * ds) .. floor(vmax * ds) (pySeqSLAM's reading; vskip is not used), and frame
+    k sits floor(k * v) after the trajectory's start. Returns (V, ds + 1) int64, duplicates removed.
+    """
+    if not (0 < vmin <= vmax):
+        raise ValueError(f"need 0 < vmin <= vmax; got vmin={vmin} vmax={vmax}")
+    moves = np.arange(int(np.floor(vmin * ds + 1e-9)), int(np.floor(vmax * ds + 1e-9)) + 1)
+    k = np.arange(ds + 1)
+    pats = np.floor(np.outer(moves / ds, k) + 1e-9).astype(np.int64)
+    return np.unique(pats, axis=0)
+
+
+def sequence_sums(
+    rows: np.ndarray, first_row: int, out_rows: tuple[int, int], m: int, q_offsets: np.ndarray, r_offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best (lowest) sum of cost rows along straight trajectories anchored at each (query, ref) cell.
+
+    The trajectory of cell (i, j) and pattern v visits (i + q_offsets[k], j + r_offsets[v, k]).
+    rows: (R, N) float32 cost rows of query frames first_row .. first_row+R-1 (covering every
+      visited query row that lies in 0 .. m-1); out_rows: (a, b) query rows to score; m: number of
+      query frames (terms outside 0 .. m-1 are left out, so edge rows get fewer terms);
+      q_offsets: (K,) int; r_offsets: (V, K) int.
+    Returns sums (b-a, N) float32 (inf where a trajectory leaves the reference) and terms (b-a,)
+    int64, the frames summed per row.
+    """
+    a, b = out_rows
+    n = rows.shape[1]
+    best = np.full((b - a, n), np.inf, np.float32)
+    acc = np.empty((b - a, n), np.float32)
+    i = np.arange(a, b)
+    terms = sum(((i + int(q) >= 0) & (i + int(q) < m)).astype(np.int64) for q in q_offsets)
+    for pat in r_offsets:
+        acc.fill(0.0)
+        for q, r in zip(q_offsets, pat):
+            q, r = int(q), int(r)
+            lo, hi = max(a, -q), min(b, m - q)
+            if lo >= hi:
+                continue
+            src = rows[lo + q - first_row : hi + q - first_row]
+            dst = acc[lo - a : hi - a]
+            if abs(r) >= n:
+                dst[:] = np.inf
+            elif r > 0:
+                dst[:, : n - r] += src[:, r:]
+                dst[:, max(n - r, 0) :] = np.inf
+            elif r < 0:
+                dst[:, -r:] += src[:, : n + r]
+                dst[:, : min(-r, n)] = np.inf
+            else:
+                dst += src
+        np.minimum(best, acc, out=best)
+    return best, terms

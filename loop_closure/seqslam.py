@@ -1,19 +1,28 @@
-"""SeqSLAM (Milford & Wyeth, ICRA 2012) with the OpenSeqSLAM defaults, vectorised and streamed.
+"""SeqSLAM (Milford & Wyeth, ICRA 2012) as OpenSeqSLAM / pySeqSLAM compute it, vectorised and streamed.
 
-1. Difference matrix D[q, r] between query and reference descriptors (patch-normalised thumbnails;
-   mean absolute difference as in OpenSeqSLAM, or Euclidean / cosine through BLAS for speed).
+0. (Optional) ``openseqslam_patchnorm``: the original preprocessing (patch z-scores rounded to
+   integers as its uint8 images store them, flat patches -127: the original's NaN cast to 0).
+1. Difference matrix D[q, r] between query and reference descriptors (mean absolute difference as
+   in OpenSeqSLAM, or Euclidean / cosine through BLAS for speed).
 2. Local contrast enhancement: each D[q, r] becomes a z-score over the reference window
-   r-R/2 .. r+R/2 (R = 10) of the same query row, then the matrix is shifted so its minimum is 0.
-3. Constant-velocity search: for each (query i, reference j) the lowest sum of enhanced
-   differences along a straight trajectory through the last ``ds`` query frames ending at j,
-   velocities vmin..vmax (reference frames per query frame).
-4. Confidence: the ratio test of OpenSeqSLAM, best sum / best sum outside +-Rwindow/2 of the
-   best; reported as ``1 - ratio`` so that higher is more confident.
+   r-R/2 .. r+R/2 (R = 10) of the same query, then the matrix is shifted so its minimum is 0.
+   Flat windows (std 0, identical reference frames) give 0 instead of NaN.
+3. Constant-velocity search. Default (``window="centred"``, OpenSeqSLAM): ds is rounded up to
+   even and a trajectory spans the ds + 1 query frames centred on the query, one velocity per
+   whole-frame move floor(vmin*ds) .. floor(vmax*ds) over the window. ``window="causal"``: the ds
+   frames ending at the query (runs online; ``query`` always uses it). ``velocities="vskip"``:
+   vmin..vmax step vskip instead of the whole-frame moves (the variant "online" of
+   benchmarks/nordland_baselines.py is causal + vskip). A cell (i, j) scores the best trajectory
+   that is at reference j at query frame i (OpenSeqSLAM reports start + ds/2, the same cell for
+   v = 1; both are within the ds + 10 frame tolerance).
+4. Confidence: the ratio test of OpenSeqSLAM, best sum / best sum outside [best - Rwindow/2,
+   best + Rwindow/2), reported as ``1 - ratio`` so that higher is more confident.
 
 Everything runs over blocks of query rows in float32 (step 2 is local to a query row, step 3
-needs the ds-1 rows before a block), so only (B + ds, N) floats are alive at once. The global
+needs the rows around a block), so only (B + ds, N) floats are alive at once. The global
 minimum of step 2 is not known until the end; since every trajectory sum of n frames moves by
-n * shift, the ratio is completed after the last block.
+n * shift, the ratio is completed after the last block. The query frames at the ends of the
+traversal use the part of the window that exists (OpenSeqSLAM leaves them unmatched).
 """
 
 from __future__ import annotations
@@ -27,10 +36,11 @@ from loop_closure.matching import (
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
     TopKMatches,
-    diagonal_sums,
     l2_normalize,
+    move_offsets,
     offset_patterns,
     row_blocks,
+    sequence_sums,
     topk_rows,
 )
 from loop_closure.single import _as_2d
@@ -38,19 +48,55 @@ from loop_closure.single import _as_2d
 log = logging.getLogger(__name__)
 
 METRICS = ("sad", "euclidean", "cosine")
+WINDOWS = ("centred", "causal")
+VELOCITIES = ("moves", "vskip")
 
 
 @dataclass(frozen=True)
 class SeqSLAMParams:
-    """OpenSeqSLAM defaults (its ds = 10 is the caller's ``ds``)."""
+    """OpenSeqSLAM defaults (its matching.ds = 10 is the caller's ``ds``)."""
 
     vmin: float = 0.8
     vmax: float = 1.2
-    vskip: float = 0.1
+    vskip: float = 0.1  # used by velocities="vskip" only (OpenSeqSLAM's search ignores it)
     contrast_window: int = 10  # R of the local contrast enhancement
     match_window: int = 10  # Rwindow of the ratio test
     metric: str = "sad"
     pca: int | None = None  # project onto this many principal axes first (euclidean / cosine only)
+    window: str = "centred"  # "centred": ds+1 frames around the query (OpenSeqSLAM); "causal": ds ending at it
+    velocities: str = "moves"  # "moves": one per whole-frame move (OpenSeqSLAM); "vskip": vmin..vmax step vskip
+
+
+def openseqslam_patchnorm(images: np.ndarray, patch: int = 8) -> np.ndarray:
+    """OpenSeqSLAM / pySeqSLAM preprocessing of thumbnails -> (N, H*W) float32 descriptors.
+
+    images: (N, H, W) grey or (N, H, W, 3) RGB, already at the thumbnail size (Nordland: 32 x 64).
+    As pySeqSLAM: grey = 0.2989 R + 0.5870 G + 0.1140 B (float, not rounded), each patch's
+    z-scores (sample std) rounded to integers, as its uint8 images store 127 + round(z); a flat
+    patch divides 0 by 0 and the NaN is stored as 0, i.e. -127 here (returned minus 127).
+    Those flat patches (tunnels, saturated sky) then differ from every normal frame: the original
+    codes' numbers on Nordland come from exactly this; ``patchnorm`` (float, flat patches 0)
+    matches better. Same numbers as the original up to the layout inside a patch (which no
+    method sees: they compare pixel by pixel).
+    """
+    x = np.asarray(images, dtype=np.float64)
+    if x.ndim == 4 and x.shape[3] == 3:
+        x = 0.2989 * x[..., 0] + 0.5870 * x[..., 1] + 0.1140 * x[..., 2]
+    if x.ndim != 3 or x.shape[1] % patch or x.shape[2] % patch:
+        raise ValueError(f"openseqslam_patchnorm: need (N, H, W[, 3]) images with H, W multiples of {patch}; got {x.shape}")
+    n, h, w = x.shape
+    ph, pw = h // patch, w // patch
+    # Each patch as one contiguous row of patch*patch values in column-major order (the original's
+    # flatten), reduced by numpy like its per-patch np.mean / np.std: a flat patch gives exactly
+    # 0/0 (NaN) only when numpy's sum of its identical values is exact, else z = +-0.99 -> +-1.
+    b = np.ascontiguousarray(x.reshape(n, ph, patch, pw, patch).transpose(0, 1, 3, 4, 2)).reshape(n, ph * pw, -1)
+    mean = np.mean(b, axis=2, keepdims=True)
+    std = np.std(b, axis=2, ddof=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.round((b - mean) / std)
+    z[~np.isfinite(z)] = -127.0
+    z = z.reshape(n, ph, pw, patch, patch).transpose(0, 1, 4, 2, 3)  # back to image layout
+    return np.ascontiguousarray(z).reshape(n, h * w).astype(np.float32)
 
 
 def difference_rows(q: np.ndarray, ref: np.ndarray, metric: str, ref_sq: np.ndarray | None = None) -> np.ndarray:
@@ -102,12 +148,28 @@ def enhance_contrast(d: np.ndarray, window: int) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def trajectories(ds: int, p: SeqSLAMParams, window: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Query offsets (K,) and reference offsets (V, K) of the searched trajectories (see module doc)."""
+    window = window or p.window
+    if window == "centred":
+        d = ds + ds % 2  # OpenSeqSLAM: "make sure ds is dividable by two"
+        pats = move_offsets(d, p.vmin, p.vmax) if p.velocities == "moves" else offset_patterns(d + 1, p.vmin, p.vmax, p.vskip)
+        h = d // 2
+        return np.arange(d + 1) - h, pats - pats[:, h : h + 1]  # anchored at the query frame
+    if ds == 1:
+        return np.zeros(1, np.int64), np.zeros((1, 1), np.int64)
+    pats = move_offsets(ds - 1, p.vmin, p.vmax) if p.velocities == "moves" else offset_patterns(ds, p.vmin, p.vmax, p.vskip)
+    return -np.arange(ds), -pats  # frame k back sits pats[k] reference frames back
+
+
 class SeqSLAM(StreamingRecognizer):
     """SeqSLAM place recognizer (positions are ignored).
 
-    ds: frames in the query sequence (the window ends at the query frame, so it runs online).
-    Scores of ``match``: minus the contrast-enhanced sequence difference (higher is better);
-    ``match_topk(...).confidence`` is the ratio-test confidence used for PR curves.
+    ds: OpenSeqSLAM's matching.ds (default window="centred": ds+1 frames around the query, ds
+    rounded up to even; window="causal": the ds frames ending at the query). Scores of ``match``:
+    minus the contrast-enhanced sequence difference (higher is better);
+    ``match_topk(...).confidence`` is the ratio-test confidence used for PR curves. ``query``
+    (online, a window ending at the newest frame) always searches causally.
     """
 
     name = "seqslam"
@@ -121,8 +183,12 @@ class SeqSLAM(StreamingRecognizer):
             raise ValueError(f"unknown SeqSLAM metric {self.params.metric!r}; choose from {', '.join(METRICS)}")
         if self.params.pca and self.params.metric == "sad":
             raise ValueError("SeqSLAM: pca needs metric euclidean or cosine (absolute differences are not rotation invariant)")
+        if self.params.window not in WINDOWS:
+            raise ValueError(f"unknown SeqSLAM window {self.params.window!r}; choose from {', '.join(WINDOWS)}")
+        if self.params.velocities not in VELOCITIES:
+            raise ValueError(f"unknown SeqSLAM velocities {self.params.velocities!r}; choose from {', '.join(VELOCITIES)}")
         self.block_rows = int(block_rows)
-        self.offsets = offset_patterns(self.ds, self.params.vmin, self.params.vmax, self.params.vskip)
+        self.q_offsets, self.r_offsets = trajectories(self.ds, self.params)
         self._ref: np.ndarray | None = None
         self._ref_sq: np.ndarray | None = None
 
@@ -140,21 +206,25 @@ class SeqSLAM(StreamingRecognizer):
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
         return len(q), len(ref), lambda a, b: difference_rows(q[a:b], ref, self.params.metric, self._ref_sq)
 
-    def _blocks(self, m: int, n: int, diff_fn):
+    def _blocks(self, m: int, n: int, diff_fn, offsets: tuple[np.ndarray, np.ndarray] | None = None):
         """Yield (start, sums (B, N) unshifted, terms (B,), minimum of the new enhanced rows).
 
-        diff_fn(a, b) -> difference rows (b - a, N) of query frames a .. b-1.
+        diff_fn(a, b) -> difference rows (b - a, N) of query frames a .. b-1; offsets: the
+        trajectories (default: this recognizer's window).
         """
+        q_off, r_off = offsets if offsets is not None else (self.q_offsets, self.r_offsets)
+        qmin, qmax = int(q_off.min()), int(q_off.max())
         cache_lo, cache = 0, np.zeros((0, n), np.float32)
         for a, b in row_blocks(m, self.block_rows):
-            lo = max(0, a - self.ds + 1)
-            # Reuse the enhanced rows of the previous block that this block's trajectories need.
+            lo, hi = max(0, a + qmin), min(m, b + qmax)
+            # Reuse the enhanced rows of the previous block that this block's trajectories need;
+            # each row is enhanced once, so the minimum over the new rows is the global one.
             inside = cache_lo <= lo < cache_lo + len(cache)
             keep = cache[lo - cache_lo :] if inside else cache[:0]
             start_new = lo + len(keep)
-            new = enhance_contrast(diff_fn(start_new, b), self.params.contrast_window)
+            new = enhance_contrast(diff_fn(start_new, hi), self.params.contrast_window) if hi > start_new else keep[:0]
             rows = np.concatenate([keep, new]) if len(keep) else new
-            sums, terms = diagonal_sums(rows, lo, (a, b), self.ds, self.offsets)
+            sums, terms = sequence_sums(rows, lo, (a, b), m, q_off, r_off)
             yield a, sums, terms, float(new.min()) if len(new) else np.inf
             cache_lo, cache = lo, rows
 
@@ -186,14 +256,21 @@ class SeqSLAM(StreamingRecognizer):
             raise ValueError(f"difference matrix must be (M, N), got shape {d.shape}")
         return self._topk(d.shape[0], d.shape[1], lambda a, b: d[a:b], k)
 
-    def _topk(self, m: int, n: int, diff_fn, k: int) -> TopKMatches:
+    def query(self, window):
+        """Match the newest frame of one window (its frames end there: a causal search)."""
+        from loop_closure.base import PlaceMatch
+
+        top = self._topk(*self._diff_fn(window.descriptors), 1, trajectories(self.ds, self.params, "causal"))
+        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
+
+    def _topk(self, m: int, n: int, diff_fn, k: int, offsets=None) -> TopKMatches:
         idx = scores = None
         best = np.empty(m, np.float64)
         second = np.empty(m, np.float64)
         terms_all = np.empty(m, np.int64)
         gmin = np.inf
         h = self.params.match_window // 2
-        for a, sums, terms, bmin in self._blocks(m, n, diff_fn):
+        for a, sums, terms, bmin in self._blocks(m, n, diff_fn, offsets):
             bi, bs = topk_rows(-sums, k)
             if idx is None:
                 idx = np.zeros((m, bi.shape[1]), np.int64)
@@ -201,9 +278,9 @@ class SeqSLAM(StreamingRecognizer):
             sl = slice(a, a + len(sums))
             idx[sl], scores[sl], terms_all[sl] = bi, bs, terms
             best[sl] = -bs[:, 0]
-            # Second best outside +-Rwindow/2 of the best, for the ratio test: blank the window
-            # in place (sums is this block's own array) instead of building a (B, N) mask.
-            win = np.clip(bi[:, :1] + np.arange(-h, h + 1)[None, :], 0, n - 1)
+            # Second best outside [best - Rwindow/2, best + Rwindow/2) (pySeqSLAM's window), for
+            # the ratio test: blank the window in place (sums is this block's own array).
+            win = np.clip(bi[:, :1] + np.arange(-h, max(h, 1))[None, :], 0, n - 1)
             np.put_along_axis(sums, win, np.inf, axis=1)
             second[sl] = sums.min(axis=1)
             gmin = min(gmin, bmin)

@@ -1,10 +1,10 @@
-"""The baselines on the full Nordland set against the issue's measurements (slow: ~3-5 min).
+"""The baselines on the full Nordland set against the issue's measurements (slow: ~3 min).
 
-What holds (see benchmarks/nordland_baselines.py for the table): single-frame and SeqSLAM at
-ds >= 4 reproduce the issue's numbers or beat them; this SeqSLAM is stronger at ds 10/20 and
-Delta is stronger at ds 2/10 than the original codes, while SeqSLAM at ds = 2 fails here (AUC ~0:
-a few reference frames that contrast enhancement makes look like everything, "hubs", take the
-top-1 of most queries when a sequence has only 2 frames). The assertions pin that down.
+With pySeqSLAM's own preprocessing (``openseqslam_patchnorm``) the default SeqSLAM, Delta and
+single-frame reproduce the numbers the issue measured with the original codes to about a
+thousandth (see benchmarks/nordland_baselines.py); on this project's float ``patchnorm``
+descriptor the same SeqSLAM does better at ds >= 4, and the online (causal) search with ds = 2
+(two frames, one of its two trajectories stands still) collapses onto a few "hub" frames.
 """
 
 from __future__ import annotations
@@ -25,15 +25,13 @@ REPO = Path(__file__).resolve().parents[2]
 def test_baselines_reproduce_the_issue_numbers():
     data = shared_path("nordland", "summer").parents[1]
     bench = runpy.run_path(str(REPO / "benchmarks" / "nordland_baselines.py"))
-    ref, query = bench["nordland_descriptors"](data)
-    assert len(ref) == len(query) == 3576
-    auc = {(m, ds): bench["evaluate"](m, ds, ref, query)["auc"] for m, ds, _ in bench["CONFIGS"]}
     issue = bench["ISSUE_AUC"]
-    assert abs(auc[("single", 1)] - issue[("single", 1)]) < 0.02
-    for ds in (4, 10, 20):  # within a few points, or better
-        assert auc[("seqslam", ds)] > issue[("seqslam", ds)] - 0.05
-    assert auc[("seqslam", 4)] < auc[("seqslam", 10)] < auc[("seqslam", 20)]
-    for ds in (2, 10):
-        assert auc[("delta", ds)] > issue[("delta", ds)] - 0.03
-    assert auc[("delta", 2)] > auc[("delta", 10)]  # the same trend as the original code
-    assert auc[("seqslam", 2)] < 0.05  # the known shortfall (hubs), documented above
+    orig = bench["nordland_descriptors"](data, kind="openseqslam")
+    assert len(orig[0]) == len(orig[1]) == 3576
+    for method, ds in issue:
+        auc = bench["evaluate"](method, ds, *orig, descriptor="openseqslam")["auc"]
+        assert abs(auc - issue[(method, ds)]) < 0.01, (method, ds, auc)
+    ours = bench["nordland_descriptors"](data, kind="patchnorm")
+    auc = {v: bench["evaluate"]("seqslam", 10, *ours, variant=v)["auc"] for v in ("default", "online")}
+    assert auc["default"] > issue[("seqslam", 10)] + 0.1 and auc["online"] > issue[("seqslam", 10)] + 0.05
+    assert bench["evaluate"]("seqslam", 2, *ours, variant="online")["auc"] < 0.02  # the hubs

@@ -3,15 +3,42 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from loop_closure.delta import DeltaDescriptors, delta_descriptors
 from loop_closure.single import SingleFrame
 
 
-def test_delta_of_a_ramp_is_its_slope_times_half_window():
+def test_centred_delta_of_a_ramp_and_its_zero_padded_ends():
+    t = np.arange(50, dtype=np.float64)
+    x = np.c_[2.0 * t, -t, np.full(50, 7.0)] + 1.0
+    d = delta_descriptors(x, 6)  # the authors' np.convolve(.., "same"): frames t-3 .. t+2
+    np.testing.assert_allclose(d[3:48], np.tile([6.0, -3.0, 0.0], (45, 1)), atol=1e-5)
+    # Frame 0: (frames 0..2 minus nothing) / 3, the traversal is zero-padded
+    np.testing.assert_allclose(d[0], x[:3].sum(axis=0) / 3.0, rtol=1e-6)
+    # ... and the last frame: newer = frame 49 and two zeros, older = frames 46..48
+    np.testing.assert_allclose(d[49], (x[49] - x[46:49].sum(axis=0)) / 3.0, rtol=1e-6)
+
+
+def test_centred_delta_odd_window_and_zero_sum_rows():
+    # L = 5: +2/5 on the 2 newest frames of the window t-2 .. t+2, -2/5 on the 3 before, as the
+    # authors' kernel does (it does not sum to 0 for odd L).
+    x = np.arange(20, dtype=np.float64)[:, None] ** 2
+    d = delta_descriptors(x, 5)[:, 0]
+    t = 10
+    assert d[t] == pytest.approx(0.4 * (x[t + 2, 0] + x[t + 1, 0]) - 0.4 * x[t - 2 : t + 1, 0].sum())
+    # A delta whose entries sum to exactly 0 is replaced by the raw descriptor (their test is
+    # f.sum() == 0, which also catches non-zero deltas like [1, -1]).
+    y = np.c_[np.arange(10.0), -np.arange(10.0)]
+    dy = delta_descriptors(y, 2)
+    np.testing.assert_array_equal(dy[1:], y[1:])
+    assert np.all(dy[0] == y[0])  # frame 0 minus the zero padding sums to 0 as well
+
+
+def test_causal_delta_of_a_ramp_is_its_slope_times_half_window():
     t = np.arange(50, dtype=np.float64)
     x = np.c_[2.0 * t, -t, np.full(50, 7.0)]
-    d = delta_descriptors(x, 6)
+    d = delta_descriptors(x, 6, mode="causal")
     # mean of the newest 3 minus the 3 before: slope * 3
     np.testing.assert_allclose(d[10:], np.tile([6.0, -3.0, 0.0], (40, 1)), atol=1e-5)
     # Frame 0 has no past (repeated backwards): delta 0 -> the raw descriptor is used.
@@ -21,7 +48,7 @@ def test_delta_of_a_ramp_is_its_slope_times_half_window():
 def test_delta_of_a_step_is_a_box():
     x = np.zeros((30, 1))
     x[15:] = 1.0
-    d = delta_descriptors(x, 4)[:, 0]
+    d = delta_descriptors(x, 4, mode="causal")[:, 0]
     # h = 2: the step is seen at frames 15..17 with weights 1/2, 1, 1/2; where the delta is
     # all zero (before and after) the raw descriptor stands in, as the authors' code does.
     np.testing.assert_allclose(d[13:21], [0.0, 0.0, 0.5, 1.0, 0.5, 1.0, 1.0, 1.0])
@@ -46,6 +73,19 @@ def test_delta_matches_changes_not_appearance(rng):
     assert d_ok > 0.9 and s_ok < 0.5
     full = delta.match(query)
     np.testing.assert_array_equal(full.argmax(1), top.idx[:, 0])
+
+
+def test_delta_modes_agree_away_from_the_ends(rng):
+    # The two modes differ only by where the window sits (a shift of L/2 - 1 frames for even L),
+    # so they match the same places away from the traversal's ends.
+    walk = np.cumsum(rng.normal(size=(200, 24)), axis=0)
+    q = walk[30:150] + rng.normal(scale=0.5, size=(120, 24))
+    a, b = DeltaDescriptors(ds=6), DeltaDescriptors(ds=6, mode="causal")
+    a.fit(walk), b.fit(walk)
+    ia, ib = a.match_topk(q, k=1).idx[8:-8, 0], b.match_topk(q, k=1).idx[8:-8, 0]
+    assert np.mean(ia == np.arange(30, 150)[8:-8]) > 0.9 and np.mean(ia == ib) > 0.9
+    with pytest.raises(ValueError, match="mode"):
+        DeltaDescriptors(ds=4, mode="future")
 
 
 def test_sequential_delta_and_blocks(rng):
