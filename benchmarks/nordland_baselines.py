@@ -4,11 +4,12 @@ AUC with recall over all queries, tolerance ds + 10 frames (single frame: 11), b
 numbers the issue measured with the original public codes (pySeqSLAM, oravus DeltaDescriptors).
 Two descriptors of the 64 x 32 frames:
 
-- ``openseqslam``: pySeqSLAM's own preprocessing (``loop_closure.seqslam.openseqslam_patchnorm``:
-  rounded patch z-scores, flat patches -127 as its uint8 NaN cast leaves them). With the default
-  (faithful) SeqSLAM / Delta these rows are the reproduction of the issue's numbers.
+- ``openseqslam``: pySeqSLAM's own preprocessing (the descriptor ``openseqslam``, also
+  ``slam vpr --descriptor openseqslam``: rounded patch z-scores, flat patches -127 as its uint8
+  NaN cast leaves them). With the default (faithful) SeqSLAM / Delta these rows are the
+  reproduction of the issue's numbers.
 - ``patchnorm``: this project's float patch normalisation (flat patches 0), what ``slam vpr``
-  uses; the same algorithms do better on it.
+  uses by default; the same algorithms do better on it.
 
 Rows with ``variant: "online"`` are SeqSLAM searching causally (the ds frames ending at the query,
 velocities vmin..vmax step vskip: what ``query`` does in a live session). One JSON object per line
@@ -40,24 +41,18 @@ def nordland_descriptors(data: Path, frames: int | None = None, kind: str = "pat
     """(N, 2048) descriptors of summer and winter (first ``frames`` frames); kind: see DESCRIPTORS."""
     import cv2
 
+    from loop_closure.descriptors import create_descriptor
+
     if kind not in DESCRIPTORS:
         raise ValueError(f"unknown descriptor {kind!r}; choose from {', '.join(DESCRIPTORS)}")
+    desc = create_descriptor(kind, width=64, height=32, patch=8)
     out = []
     for season in ("summer", "winter"):
         files = sorted((data / "nordland" / season).glob("images-*.png"))[:frames]
         if not files:
             raise FileNotFoundError(f"no Nordland frames in {data / 'nordland' / season}")
-        if kind == "openseqslam":
-            from loop_closure.seqslam import openseqslam_patchnorm
-
-            # pySeqSLAM greys the RGB PNGs itself (float weights): read them as RGB.
-            rgb = np.stack([cv2.imread(str(f), cv2.IMREAD_COLOR)[..., ::-1] for f in files])
-            out.append(openseqslam_patchnorm(rgb))
-        else:
-            from loop_closure.descriptors import create_descriptor
-
-            pn = create_descriptor("patchnorm", width=64, height=32, patch=8)
-            out.append(np.stack([pn.compute(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)) for f in files]))
+        # RGB as the Nordland loader gives them (pySeqSLAM greys the RGB PNGs itself, float weights).
+        out.append(desc.compute_batch([cv2.imread(str(f), cv2.IMREAD_COLOR)[..., ::-1] for f in files]))
     return out[0], out[1]
 
 

@@ -1,7 +1,8 @@
 """SeqSLAM (Milford & Wyeth, ICRA 2012) as OpenSeqSLAM / pySeqSLAM compute it, vectorised and streamed.
 
-0. (Optional) ``openseqslam_patchnorm``: the original preprocessing (patch z-scores rounded to
-   integers as its uint8 images store them, flat patches -127: the original's NaN cast to 0).
+0. (Optional) ``openseqslam_patchnorm`` (in ``loop_closure.descriptors.openseqslam``, the
+   descriptor ``openseqslam``): the original preprocessing (patch z-scores rounded to integers as
+   its uint8 images store them, flat patches -127: the original's NaN cast to 0).
 1. Difference matrix D[q, r] between query and reference descriptors (mean absolute difference as
    in OpenSeqSLAM, or Euclidean / cosine through BLAS for speed).
 2. Local contrast enhancement: each D[q, r] becomes a z-score over the reference window
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from loop_closure.descriptors.openseqslam import openseqslam_patchnorm  # noqa: F401 (step 0, re-exported)
 from loop_closure.matching import (
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
@@ -65,38 +67,6 @@ class SeqSLAMParams:
     pca: int | None = None  # project onto this many principal axes first (euclidean / cosine only)
     window: str = "centred"  # "centred": ds+1 frames around the query (OpenSeqSLAM); "causal": ds ending at it
     velocities: str = "moves"  # "moves": one per whole-frame move (OpenSeqSLAM); "vskip": vmin..vmax step vskip
-
-
-def openseqslam_patchnorm(images: np.ndarray, patch: int = 8) -> np.ndarray:
-    """OpenSeqSLAM / pySeqSLAM preprocessing of thumbnails -> (N, H*W) float32 descriptors.
-
-    images: (N, H, W) grey or (N, H, W, 3) RGB, already at the thumbnail size (Nordland: 32 x 64).
-    As pySeqSLAM: grey = 0.2989 R + 0.5870 G + 0.1140 B (float, not rounded), each patch's
-    z-scores (sample std) rounded to integers, as its uint8 images store 127 + round(z); a flat
-    patch divides 0 by 0 and the NaN is stored as 0, i.e. -127 here (returned minus 127).
-    Those flat patches (tunnels, saturated sky) then differ from every normal frame: the original
-    codes' numbers on Nordland come from exactly this; ``patchnorm`` (float, flat patches 0)
-    matches better. Same numbers as the original up to the layout inside a patch (which no
-    method sees: they compare pixel by pixel).
-    """
-    x = np.asarray(images, dtype=np.float64)
-    if x.ndim == 4 and x.shape[3] == 3:
-        x = 0.2989 * x[..., 0] + 0.5870 * x[..., 1] + 0.1140 * x[..., 2]
-    if x.ndim != 3 or x.shape[1] % patch or x.shape[2] % patch:
-        raise ValueError(f"openseqslam_patchnorm: need (N, H, W[, 3]) images with H, W multiples of {patch}; got {x.shape}")
-    n, h, w = x.shape
-    ph, pw = h // patch, w // patch
-    # Each patch as one contiguous row of patch*patch values in column-major order (the original's
-    # flatten), reduced by numpy like its per-patch np.mean / np.std: a flat patch gives exactly
-    # 0/0 (NaN) only when numpy's sum of its identical values is exact, else z = +-0.99 -> +-1.
-    b = np.ascontiguousarray(x.reshape(n, ph, patch, pw, patch).transpose(0, 1, 3, 4, 2)).reshape(n, ph * pw, -1)
-    mean = np.mean(b, axis=2, keepdims=True)
-    std = np.std(b, axis=2, ddof=1, keepdims=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.round((b - mean) / std)
-    z[~np.isfinite(z)] = -127.0
-    z = z.reshape(n, ph, pw, patch, patch).transpose(0, 1, 4, 2, 3)  # back to image layout
-    return np.ascontiguousarray(z).reshape(n, h * w).astype(np.float32)
 
 
 def difference_rows(q: np.ndarray, ref: np.ndarray, metric: str, ref_sq: np.ndarray | None = None) -> np.ndarray:

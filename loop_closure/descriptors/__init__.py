@@ -1,8 +1,9 @@
 """Global image descriptors behind one interface, and their on-disk cache.
 
-``create_descriptor(spec, **params)``: ``patchnorm`` (SeqSLAM thumbnails), ``onnx:PATH`` (any
-exported network on ONNX Runtime), ``torchvision:NAME`` (optional extra). Every descriptor has
-``name``, ``dim``, ``config`` (the parameters that change its output), ``compute(image)`` and
+``create_descriptor(spec, **params)``: ``patchnorm`` (SeqSLAM thumbnails), ``openseqslam`` (the
+same thumbnails rounded and stored as OpenSeqSLAM / pySeqSLAM do: to reproduce the original
+codes), ``onnx:PATH`` (any exported network on ONNX Runtime), ``torchvision:NAME`` (optional
+extra). Every descriptor has ``name``, ``dim``, ``config`` (the parameters that change its output), ``compute(image)`` and
 ``compute_batch(images) -> (N, dim) float32``. NetVLAD pooling is in
 ``loop_closure.descriptors.netvlad`` (torch). Heavy libraries load only when a descriptor is made.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from loop_closure.descriptors.cache import compute_descriptors
 
-DESCRIPTOR_SPECS = ("patchnorm", "onnx:PATH", "torchvision:NAME")
+DESCRIPTOR_SPECS = ("patchnorm", "openseqslam", "onnx:PATH", "torchvision:NAME")
 
 
 def create_descriptor(spec: str, **params):
@@ -22,6 +23,10 @@ def create_descriptor(spec: str, **params):
             from loop_closure.descriptors.patchnorm import PatchNorm
 
             return PatchNorm(**params)
+        if kind == "openseqslam" and not arg:
+            from loop_closure.descriptors.openseqslam import OpenSeqSLAMPatchNorm
+
+            return OpenSeqSLAMPatchNorm(**params)
         if kind == "onnx" and arg:
             from loop_closure.descriptors.onnx import OnnxDescriptor
 

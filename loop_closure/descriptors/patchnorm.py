@@ -22,9 +22,9 @@ class PatchNorm:
 
     def __init__(self, width: int = 64, height: int = 32, patch: int = 8) -> None:
         if width <= 0 or height <= 0 or patch <= 0:
-            raise ValueError(f"patchnorm: width, height and patch must be positive; got {width}, {height}, {patch}")
+            raise ValueError(f"{self.name}: width, height and patch must be positive; got {width}, {height}, {patch}")
         if width % patch or height % patch:
-            raise ValueError(f"patchnorm: patch {patch} must divide the thumbnail size {width}x{height}")
+            raise ValueError(f"{self.name}: patch {patch} must divide the thumbnail size {width}x{height}")
         self.width, self.height, self.patch = int(width), int(height), int(patch)
         self.dim = self.width * self.height
 
@@ -41,7 +41,7 @@ class PatchNorm:
         if img.ndim == 3 and img.shape[2] in (3, 4):
             img = cv2.cvtColor(img, cv2.COLOR_RGBA2GRAY if img.shape[2] == 4 else cv2.COLOR_RGB2GRAY)
         elif img.ndim != 2:
-            raise ValueError(f"patchnorm: expected an (H, W) or (H, W, 3) image, got shape {img.shape}")
+            raise ValueError(f"{self.name}: expected an (H, W) or (H, W, 3) image, got shape {img.shape}")
         if img.shape != (self.height, self.width):
             # INTER_AREA averages when shrinking (what a downsampled thumbnail should be).
             img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)

@@ -40,6 +40,33 @@ def test_patchnorm_rejects_bad_sizes():
         create_descriptor("patchnorm", colour=True)
 
 
+def test_openseqslam_descriptor_is_the_reproduction_preprocessing(rng, tmp_path):
+    from loop_closure.descriptors.openseqslam import openseqslam_patchnorm, pyseqslam_grey
+    from loop_closure.seqslam import openseqslam_patchnorm as from_seqslam
+
+    assert from_seqslam is openseqslam_patchnorm  # one implementation
+    imgs = rng.integers(0, 256, (3, 32, 64, 3), dtype=np.uint8)
+    imgs[0, :8, :8] = 0  # a flat patch (tunnel): -127 as the original's uint8 NaN cast leaves it
+    d = create_descriptor("openseqslam", width=64, height=32, patch=8)
+    assert d.name == "openseqslam" and d.dim == 2048
+    x = d.compute_batch(list(imgs))
+    assert x.dtype == np.float32 and x.shape == (3, 2048)
+    np.testing.assert_array_equal(x, openseqslam_patchnorm(imgs))
+    np.testing.assert_array_equal(d.compute(imgs[1]), x[1])
+    np.testing.assert_array_equal(d.compute(pyseqslam_grey(imgs[2])), x[2])  # float grey in, same out
+    assert np.all(x[0].reshape(32, 64)[:8, :8] == -127) and np.all(x == np.round(x))
+    assert d.compute(imgs[0].repeat(2, 0).repeat(2, 1)).shape == (2048,)  # larger frames are shrunk
+    # Not the same numbers as patchnorm, so never the same cache entry.
+    pn = create_descriptor("patchnorm", width=64, height=32, patch=8)
+    assert not np.allclose(pn.compute(imgs[1]), x[1], atol=0.1)
+    assert cache_dir_for(tmp_path, "seq", 3, d) != cache_dir_for(tmp_path, "seq", 3, pn)
+    y = compute_descriptors(d, list(imgs).__getitem__, 3, tmp_path, "seq")
+    np.testing.assert_array_equal(y, x)
+    assert json.loads((cache_dir_for(tmp_path, "seq", 3, d) / "meta.json").read_text())["descriptor"]["name"] == "openseqslam"
+    with pytest.raises(ValueError, match="openseqslam: patch 5 must divide"):
+        create_descriptor("openseqslam", patch=5)
+
+
 class _Counting:
     """Wraps a descriptor and counts the images it computes."""
 

@@ -78,3 +78,23 @@ def test_vpr_deepseqslam_patchnorm_trains_on_augmented_copies_and_uses_gps(tmp_p
     assert off.metrics["augmented_copies"] == 0
     with pytest.raises(ConfigError, match="augment"):
         run_vpr(_opts(tmp_path, output=str(tmp_path / "c"), **{**kw, "augment": -1}))
+
+
+def test_slam_vpr_cli_accepts_the_openseqslam_descriptor(tmp_path):
+    import cv2
+
+    from loop_closure.descriptors.openseqslam import openseqslam_patchnorm
+    from slam.cli import main
+
+    summer = shared_path("nordland", "summer")
+    args = ["vpr", "-r", "nordland-summer", "-q", "nordland-winter", "-m", "single", "-d", "openseqslam",
+            "--data-root", str(SHARED_DATA), "--cache-dir", str(tmp_path / "cache"), "--frames", "40",
+            "-o", str(tmp_path / "out"), "--no-plots", "--quiet"]
+    assert main(args) == 0
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["descriptor"] == "openseqslam" and m["frames"] == 40
+    # The cached reference descriptors are the reproduction preprocessing of the frames.
+    rgb = np.stack([cv2.imread(str(f))[..., ::-1] for f in sorted(summer.glob("images-*.png"))[:40]])
+    cached = {p.parent.name: np.load(p) for p in (tmp_path / "cache").rglob("descriptors.npy")}
+    assert len(cached) == 2 and all(name.startswith("openseqslam-") for name in cached)
+    assert any(np.array_equal(x, openseqslam_patchnorm(rgb)) for x in cached.values())
