@@ -147,12 +147,16 @@ def head_topk_two_stage(net: DeepSeqNet, h: torch.Tensor, k: int, coarse: Coarse
         logits += extra_logits
     c = min(max(candidates, k), logits.shape[1])
     cand = logits.topk(c, dim=1).indices  # (B, C)
-    exact = torch.einsum("bh,bch->bc", h, net.head.weight[cand]) + bias[cand]
+    w = net.head.weight
+    # Exact logits of the candidates in row chunks: W[cand] is (rows, C, H), kept to ~8 MB.
+    step = max(1, (2 ** 21) // max(1, c * w.shape[1]))
+    exact = torch.cat([torch.einsum("bh,bch->bc", h[i:i + step], w[cand[i:i + step]]) for i in range(0, len(h), step)])
+    exact += bias[cand]
     if extra_logits is not None:
         exact += extra_logits.gather(1, cand)
-    approx = logits.gather(1, cand)
     top = torch.maximum(logits.max(dim=1, keepdim=True).values, exact.max(dim=1, keepdim=True).values)
-    total = (logits - top).exp_().sum(dim=1, keepdim=True) - (approx - top).exp().sum(dim=1, keepdim=True) \
-        + (exact - top).exp().sum(dim=1, keepdim=True)
+    # Denominator: projected logits outside the candidates + exact ones inside (no cancellation).
+    rest = (logits - top).exp_().scatter_(1, cand, 0.0).sum(dim=1, keepdim=True)
+    total = rest + (exact - top).exp().sum(dim=1, keepdim=True)
     best, order = exact.topk(min(k, c), dim=1)
     return cand.gather(1, order), (best - top).exp_() / total

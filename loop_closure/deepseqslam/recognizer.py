@@ -24,6 +24,8 @@ The position input is described in ``windows.py`` (``relative`` = odometry, None
 from __future__ import annotations
 
 import logging
+import math
+import numbers
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -105,10 +107,15 @@ def motion_logits(q_shapes, ref_shapes, ref_sq, ds: int, sigma: float | str):
     d2 = torch.addmm(ref_sq[None, :] + (q_shapes * q_shapes).sum(dim=1, keepdim=True), q_shapes, ref_shapes.t(),
                      alpha=-2.0)
     d2.clamp_(min=0.0).div_(ds)  # mean squared distance per window point
-    if sigma == "auto":
-        best = d2.min(dim=1, keepdim=True).values.clamp_(min=MOTION_FLOOR_M2)
+    if sigma == "auto":  # 2 sigma_q^2 = max(best / K, floor)
+        best = d2.min(dim=1, keepdim=True).values.clamp_(min=MOTION_AUTO_K * MOTION_FLOOR_M2)
         return d2.div_(best.div_(-MOTION_AUTO_K))
     return d2.mul_(-1.0 / (2.0 * float(sigma) ** 2))
+
+
+def _non_negative(x) -> bool:
+    """A finite real number >= 0 (not a bool)."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
 
 
 class DeepSeqSLAM:
@@ -146,11 +153,20 @@ class DeepSeqSLAM:
             s.position_gain = DEFAULT_POSITION_GAIN if absolute else 0.0
         if s.motion_sigma_m is None:
             s.motion_sigma_m = DEFAULT_MOTION_SIGMA_M if s.position_frame == "relative" else 0.0
-        elif s.motion_sigma_m != "auto" and not (isinstance(s.motion_sigma_m, (int, float)) and s.motion_sigma_m >= 0):
+        elif s.motion_sigma_m != "auto" and not _non_negative(s.motion_sigma_m):
             raise ValueError(f"motion_sigma_m must be 'auto' or metres >= 0, got {s.motion_sigma_m!r}")
         elif s.motion_sigma_m and s.position_frame != "relative":
-            raise ValueError(f"motion_sigma_m={s.motion_sigma_m!r} needs position_frame='relative' (odometry), "
-                             f"got {s.position_frame!r}")
+            raise ValueError(f"motion_sigma_m={s.motion_sigma_m!r} needs odometry positions (--positions odometry, "
+                             f"position_frame='relative'), got position_frame={s.position_frame!r}")
+        if s.motion_sigma_m != "auto":
+            s.motion_sigma_m = float(s.motion_sigma_m)
+        if not (_non_negative(s.head_rank) and float(s.head_rank).is_integer()):
+            raise ValueError(f"head_rank must be an integer >= 0 (0: exact classifier), got {s.head_rank!r}")
+        if not (_non_negative(s.head_candidates) and float(s.head_candidates).is_integer() and s.head_candidates >= 1):
+            raise ValueError(f"head_candidates must be an integer >= 1, got {s.head_candidates!r}")
+        s.head_rank, s.head_candidates = int(s.head_rank), int(s.head_candidates)
+        if s.head_rank >= hidden:
+            raise ValueError(f"head_rank {s.head_rank} must be below hidden {hidden} (0: exact classifier)")
         if s.imprint is None:
             s.imprint = True
         if s.integrator_init is None:
@@ -168,6 +184,7 @@ class DeepSeqSLAM:
         self.ref_positions: np.ndarray | None = None
         self.ref_shapes: np.ndarray | None = None  # (N, 2 ds) reference window shapes (motion term)
         self.train_result = None
+        self._coarse = None  # (head_rank, model.CoarseHead) cached for the current weights
 
     # -- preprocessing --------------------------------------------------------------------------
     def _fit_features(self, d: np.ndarray) -> None:
@@ -254,6 +271,7 @@ class DeepSeqSLAM:
                            forget_bias=s.forget_bias, integrator_init=s.integrator_init,
                            position_gain=s.position_gain, imprint=s.imprint, imprint_scale=s.imprint_scale,
                            checkpoint_dir=self.checkpoint_dir, resume=self.resume)
+        self._coarse = None
         self.net, self.train_result = train(bank, p, self.norm, self.ds, mcfg, tcfg)
         self.net.eval()
         log.info("DeepSeqSLAM trained: %d places, %d epochs, train accuracy %.3f, %.1f s", len(d),
@@ -269,10 +287,13 @@ class DeepSeqSLAM:
         if self.net is None:
             raise RuntimeError("DeepSeqSLAM: call fit() or load() first")
 
-    def _states(self, descriptors: np.ndarray, positions: np.ndarray | None):
+    def _states(self, descriptors: np.ndarray, positions: np.ndarray | None, ends: np.ndarray | None = None,
+                use_motion: bool = True):
         """Yield (row_start, last hidden states (B, H), motion logits (B, N) or None) of the windows
-        ending at each query frame, in blocks of ``block_rows`` (``model.window_states``); torch
-        float32."""
+        ending at each query frame (or at the frames ``ends``), in blocks of ``block_rows``
+        (``model.window_states``); torch float32. Windows clipped at the traversal's start (fewer
+        than ds real frames) get no motion term: their repeated first frame would look like a
+        standing vehicle."""
         import torch
 
         from loop_closure.deepseqslam.model import input_projection, window_states
@@ -280,21 +301,29 @@ class DeepSeqSLAM:
 
         self._need_fit()
         d = np.asarray(descriptors, dtype=np.float32)
-        if d.ndim != 2 or d.shape[1] != len(self.mean):
-            raise ValueError(f"descriptors must be (M, {len(self.mean)}), got {d.shape}")
+        if d.ndim != 2 or d.shape[1] != len(self.mean) or len(d) == 0:
+            raise ValueError(f"descriptors must be (M >= 1, {len(self.mean)}), got {d.shape}")
         p = self._check_positions(positions, len(d), "match")
         dev = next(self.net.parameters()).device
         xp = input_projection(self.net, torch.from_numpy(self._features(d)).to(dev))
-        shapes = None if self.ref_shapes is None else torch.from_numpy(self.ref_shapes).to(dev)
-        shapes_sq = None if shapes is None else (shapes * shapes).sum(dim=1)
-        for a, b in row_blocks(len(d), self.block_rows):
-            idx = window_indices(len(d), self.ds, np.arange(a, b))
+        shapes = shapes_sq = None
+        if self.settings.motion_sigma_m and use_motion:
+            if self.ref_shapes is None:
+                raise RuntimeError("DeepSeqSLAM: motion_sigma_m is set but the model has no reference window "
+                                   "shapes (fitted or saved without them): refit")
+            shapes = torch.from_numpy(self.ref_shapes).to(dev)
+            shapes_sq = (shapes * shapes).sum(dim=1)
+        ends = np.arange(len(d)) if ends is None else np.asarray(ends, dtype=np.int64)
+        for a, b in row_blocks(len(ends), self.block_rows):
+            idx = window_indices(len(d), self.ds, ends[a:b])
             pos = None if p is None else torch.from_numpy(self.norm(p[idx])).to(dev)
             h = window_states(self.net, xp, torch.from_numpy(idx).to(dev), pos)
             motion = None
             if shapes is not None:
                 sq = torch.from_numpy(window_shapes(p, self.ds, idx)).to(dev)
                 motion = motion_logits(sq, shapes, shapes_sq, self.ds, self.settings.motion_sigma_m)
+                clipped = torch.from_numpy(ends[a:b] < self.ds - 1).to(dev)
+                motion[clipped] = 0.0
             yield a, h, motion
 
     def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):
@@ -317,14 +346,18 @@ class DeepSeqSLAM:
         """Top-k places per query frame without holding (M, N): blocks of ``block_rows`` rows;
         scores = softmax probabilities, confidence = top-1 probability. With ``head_rank`` > 0 the
         classifier runs in two stages (approximate; see ``model.head_topk_two_stage``)."""
-        from loop_closure.deepseqslam.model import coarse_head, head_topk, head_topk_two_stage
+        return self._topk(descriptors, positions, k)
 
-        m = len(descriptors)
+    def _topk(self, descriptors: np.ndarray, positions: np.ndarray | None, k: int, ends: np.ndarray | None = None,
+              use_motion: bool = True) -> TopKMatches:
+        from loop_closure.deepseqslam.model import head_topk, head_topk_two_stage
+
+        m = len(descriptors) if ends is None else len(ends)
         idx = np.zeros((m, min(k, self.places)), np.int64)
         sc = np.zeros(idx.shape, np.float32)
         s = self.settings
-        coarse = coarse_head(self.net, s.head_rank) if 0 < s.head_rank < self.net.cfg.hidden else None
-        for a, h, motion in self._states(descriptors, positions):
+        coarse = self._coarse_head() if s.head_rank > 0 else None
+        for a, h, motion in self._states(descriptors, positions, ends, use_motion):
             if coarse is None:
                 bi, bs = head_topk(self.net, h, k, motion)
             else:
@@ -332,16 +365,29 @@ class DeepSeqSLAM:
             idx[a:a + len(h)], sc[a:a + len(h)] = bi.cpu().numpy(), bs.cpu().numpy()
         return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
 
+    def _coarse_head(self):
+        """The projected classifier for ``head_rank``, computed once per set of weights."""
+        from loop_closure.deepseqslam.model import coarse_head
+
+        rank = self.settings.head_rank
+        if self._coarse is None or self._coarse[0] != rank:
+            self._coarse = (rank, coarse_head(self.net, rank))
+        return self._coarse[1]
+
     def query(self, window: QueryWindow) -> PlaceMatch:
-        """The place named by one window (ds, D) (shorter windows are padded with their first frame)."""
+        """The place named by one window (ds, D) (shorter windows are padded with their first frame
+        and get no motion term); only the window ending at the last frame is scored."""
         d = np.asarray(window.descriptors, dtype=np.float32)
+        if d.ndim != 2 or len(d) == 0:
+            raise ValueError(f"query window {window.query_idx}: descriptors must be (T >= 1, D), got {d.shape}")
         p = None if window.positions is None else np.asarray(window.positions)
-        if len(d) < self.ds:
+        full = len(d) >= self.ds
+        if not full:
             pad = self.ds - len(d)
             d = np.concatenate([np.repeat(d[:1], pad, 0), d])
             p = None if p is None else np.concatenate([np.repeat(p[:1], pad, 0), p])
-        top = self.match_topk(d[-self.ds:], None if p is None else p[-self.ds:], k=1)
-        return PlaceMatch(int(window.query_idx), int(top.idx[-1, 0]), float(top.confidence[-1]))
+        top = self._topk(d[-self.ds:], None if p is None else p[-self.ds:], 1, np.array([self.ds - 1]), full)
+        return PlaceMatch(int(window.query_idx), int(top.idx[0, 0]), float(top.confidence[0]))
 
     # -- persistence ----------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
@@ -371,6 +417,7 @@ class DeepSeqSLAM:
             raise ValueError(f"{path}: not a DeepSeqSLAM model file (expected format deepseqslam-v1)")
         s = dict(state["settings"])
         s["device"] = device
+        s.setdefault("motion_sigma_m", 0.0)  # files from before the motion term were used without it
         obj = cls(**s)
         obj.net = DeepSeqNet(ModelConfig(**state["model_config"])).to(device)
         obj.net.load_state_dict(state["model"])
@@ -380,4 +427,7 @@ class DeepSeqSLAM:
         obj.norm = None if state["norm"] is None else PositionNormalizer.from_json(state["norm"])
         shapes = state.get("ref_shapes")
         obj.ref_shapes = None if shapes is None else np.asarray(shapes, dtype=np.float32)
+        if obj.settings.motion_sigma_m and obj.ref_shapes is None:
+            raise ValueError(f"{path}: motion_sigma_m={obj.settings.motion_sigma_m!r} but the file holds no "
+                             "reference window shapes: refit the model")
         return obj

@@ -139,3 +139,32 @@ def test_motion_term_survives_save_load_and_needs_relative_positions(tmp_path):
                 {"position_frame": "relative", "motion_sigma_m": "loose"}):
         with pytest.raises(ValueError, match="motion_sigma_m"):
             DeepSeqSLAM(ds=5, **bad)
+
+
+def test_motion_term_skips_windows_clipped_at_the_start_and_settings_are_validated():
+    """A query starting mid-route: its first ds-1 windows repeat frame 0 (a 'standing' path) and
+    must not be pulled to the reference's own clipped start windows by the motion term."""
+    pytest.importorskip("torch")
+    from loop_closure.base import QueryWindow
+    from loop_closure.deepseqslam import DeepSeqSLAM
+
+    xy = _track(200, seed=5)
+    desc = np.random.default_rng(2).normal(size=(200, 16)).astype(np.float32)
+    m = DeepSeqSLAM(ds=8, hidden=64, whiten=None, position_frame="relative", motion_sigma_m="auto")
+    m.fit(desc, xy)
+    q = slice(100, 110)
+    qdesc = np.random.default_rng(3).normal(size=(10, 16)).astype(np.float32)  # appearance changed
+    with_motion = m.match(qdesc, xy[q])
+    m.settings.motion_sigma_m = 0.0
+    without = m.match(qdesc, xy[q])
+    np.testing.assert_allclose(with_motion[:7], without[:7], rtol=1e-5, atol=1e-7)  # clipped: no term
+    assert np.abs(with_motion[7:] - without[7:]).max() > 0.1  # full windows: the term acts
+    assert np.array_equal(with_motion[7:].argmax(axis=1), np.arange(107, 110))
+    m.settings.motion_sigma_m = "auto"
+    short = m.query(QueryWindow(desc[100:103], xy[100:103], 102))  # padded window: no motion term
+    m.settings.motion_sigma_m = 0.0
+    assert short == m.query(QueryWindow(desc[100:103], xy[100:103], 102))
+    for bad in ({"head_rank": 2.5}, {"head_rank": -1}, {"head_rank": 64}, {"head_candidates": 0},
+                {"position_frame": "relative", "motion_sigma_m": True}):
+        with pytest.raises(ValueError):
+            DeepSeqSLAM(ds=8, hidden=64, **bad)
