@@ -23,7 +23,8 @@ sys.path.insert(0, str(REPO))
 
 KEYS = ("ate_rmse_m", "ate_rmse_odometry_only_m", "reloc_recall", "reloc_precision", "pr_auc",
         "time_to_first_reloc_frames", "frames", "seconds", "fps", "map_seconds", "total_seconds",
-        "place_recognition", "odometry", "descriptor", "ds", "position_input")
+        "place_recognition", "odometry", "descriptor", "ds", "position_input", "relocalizations", "tracking_losses",
+        "map_tracking_constraints", "verified_matches")
 
 
 def run(query: str, ref: str | None, method: str | None, frames: int | None, root: Path, label: str) -> dict:

@@ -1,18 +1,22 @@
 """The localization session's per-frame loop: odometry, place recognition, gating, iSAM2, and the
-relocalization state machine.
+relocalization state machine (the match -> constraint decisions are in ``reacquire``).
 
 States: LOST (no map-frame estimate; the session's frame is unknown) and TRACKING.
-  LOST -> TRACKING: the last ``consistency_window`` frames all have a confident place match and
-    one rigid motion maps their odometry onto their places (``relocalize.fit_anchor``); that
-    motion anchors the session in the backend (verified matches refine it), and the matches go in
-    as constraints.
+  LOST -> TRACKING: ``consistency_window`` recent matches agree with one rigid motion of their
+    odometry (``relocalize.consistent_anchor``), or ``consistency_window_verified`` agree with the
+    anchor a verified match implies; that motion anchors the session in the backend, and the
+    agreeing matches go in as constraints.
   TRACKING: each match is gated against the prediction (``gate_m``), verified where images allow,
-    and added as a robust constraint (verified relative pose, or position-only).
+    and added as a robust constraint (verified relative pose, or appearance-only); frames without
+    an accepted match are verified against the nearest map place (``track_map_every``).
   TRACKING -> LOST: ``lost_after_odometry_failures`` failed odometry steps in a row, or
     ``lost_after_rejections`` consecutive matches that agree with each other but not with the
     estimate (the estimate is wrong), or ``lost_after_distance_m`` travelled with no accepted
     match. A new backend session then starts at the current frame, unanchored.
-The system *claims* to be localized while TRACKING.
+A failed odometry step is the source's constant-velocity guess with sigmas growing with the number
+of failures in a row (``settings.fallback_information``), so the marginal covariance knows a gap.
+The system *claims* to be localized while TRACKING and the marginal position and heading sigmas
+are below ``claim_sigma_m`` / ``claim_sigma_deg``.
 Window positions for the recognizer come from the current estimate (map frame when tracking, the
 odometry chain when lost), never from ground truth unless ``place_recognition.positions`` says so.
 """
@@ -22,24 +26,18 @@ from __future__ import annotations
 import logging
 from collections import deque
 from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
 
-from backend.types import NodeKey, PlaceConstraint, RobustKernel
+from backend.types import NodeKey
 from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch, QueryWindow
 from slam.pipeline.adapters import planar_positions
 from slam.pipeline.outputs import PlaceMatchRecord
-from slam.pipeline.relocalize import fit_anchor
-from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.reacquire import MatchHandling, State, _Candidate
+from slam.pipeline.settings import EffectiveConfig, fallback_information
 
 log = logging.getLogger(__name__)
-
-
-class State(str, Enum):
-    lost = "lost"
-    tracking = "tracking"
 
 
 @dataclass
@@ -54,13 +52,7 @@ class FrameOutcome:
     pose: np.ndarray | None  # online map-frame pose (None while lost)
     claimed: bool = False  # the system claims to be localized (tracking and confident)
     sigma_m: float = float("inf")  # marginal position sigma of the online pose
-
-
-@dataclass
-class _Candidate:
-    k: int
-    ref: int
-    score: float
+    sigma_deg: float = float("inf")  # marginal heading sigma of the online pose
 
 
 @dataclass
@@ -70,10 +62,11 @@ class LocalizerStats:
     accepted: int = 0
     verified: int = 0
     rejected: int = 0
+    map_tracked: int = 0  # verified constraints on the map place nearest to the estimate
     events: list[str] = field(default_factory=list)
 
 
-class Localizer:
+class Localizer(MatchHandling):
     """Feeds one query traversal, frame by frame, into a pose graph against a fixed map.
 
     map_poses: (N, 4, 4) map-frame poses of the reference places; recognizer: fitted on the map;
@@ -112,12 +105,17 @@ class Localizer:
         # the matches of the last 2W frames (gaps allowed: outliers are removed by the fit)
         self.cands: deque[_Candidate] = deque(maxlen=max(1, 2 * self.s.consistency_window))
         self.contra: deque[_Candidate] = deque(maxlen=max(1, 2 * self.s.consistency_window))
+        # (k, T_map_session) implied by the recent verified matches while lost
+        self._vanchors: deque[tuple[int, np.ndarray]] = deque(maxlen=max(1, 2 * self.s.consistency_window_verified))
         self.odo_failures = 0
         self.rejections = 0
         self.dist_since_accept = 0.0
         self.frames_since_accept = 0
         self.last_sigma = 0.0
         self.R_guess = np.eye(3)
+        self.session_origin = np.eye(4)  # T_chain_session: the chain pose of the session's first frame
+        self._map_tree = None  # KD-tree of the map's ground-plane positions (map tracking)
+        self._since_map_try = 0
         self.stats = LocalizerStats()
         self._new_session(first=True)
 
@@ -133,8 +131,10 @@ class Localizer:
         self.state = State.lost
         self.cands.clear()
         self.contra.clear()
+        self._vanchors.clear()
         self.rejections = 0
         self.odo_failures = 0
+        self.last_sigma = 0.0
         if not first:
             self.stats.losses += 1
         self._session_start = len(self.local)
@@ -155,20 +155,30 @@ class Localizer:
         if match is not None:
             record = PlaceMatchRecord(k, float(timestamp), match.ref_idx, match.score, False, False, "")
             self._handle_match(k, match, record)
+        if self.state is State.tracking and self.s.track_map_every > 0 and not (record is not None and record.accepted):
+            self._track_map(k, record)
         self._check_loss(k)
         self.graph.update()
         pose = self.graph.pose(NodeKey(self.session, k)) if self.state is State.tracking else None
-        sigma = self._position_sigma(k) if pose is not None else float("inf")
+        sigma, sigma_deg = self._marginal_sigmas(k) if pose is not None else (float("inf"), float("inf"))
         self.last_sigma = sigma if np.isfinite(sigma) else self.last_sigma
-        return FrameOutcome(k, self.state, self.session, match, record, pose, sigma <= self.s.claim_sigma_m, sigma)
+        claimed = sigma <= self.s.claim_sigma_m and sigma_deg <= self.s.claim_sigma_deg
+        return FrameOutcome(k, self.state, self.session, match, record, pose, claimed, sigma, sigma_deg)
 
-    def _position_sigma(self, k: int) -> float:
-        """sqrt of the largest eigenvalue of the frame's marginal position covariance (m)."""
+    def _marginal_sigmas(self, k: int) -> tuple[float, float]:
+        """sqrt of the largest eigenvalue of the frame's marginal position covariance (m) and of its
+        heading variance (deg; rotation about the map's up axis, the one place constraints leave
+        loosest)."""
         try:
             cov = self.graph.marginal_covariance(NodeKey(self.session, k))
         except (KeyError, RuntimeError):
-            return float("inf")
-        return float(np.sqrt(max(np.linalg.eigvalsh(cov[3:, 3:]).max(), 0.0)))
+            return float("inf"), float("inf")
+        sig = float(np.sqrt(max(np.linalg.eigvalsh(cov[3:, 3:]).max(), 0.0)))
+        # body-frame rotation covariance -> map frame; the up axis is the one off the ground plane
+        R = self.graph.pose(NodeKey(self.session, k))[:3, :3]
+        up = 3 - self.axes[0] - self.axes[1]
+        var_up = float(R[up] @ cov[:3, :3] @ R[up])
+        return sig, float(np.degrees(np.sqrt(max(var_up, 0.0))))
 
     def _add_odometry(self, k: int, odo: OdometryStep | None) -> None:
         if odo is None:
@@ -194,13 +204,15 @@ class Localizer:
         self.session_of.append(self.session)
         self.dist_since_accept += float(np.linalg.norm(T[:3, 3]))
         if self.session_of[k - 1] != self.session:
-            # first frame of a new session: no odometry edge across the loss (it is not trusted)
-            self.graph.add_node(key, cur)
+            # first frame of a new session: no odometry edge across the loss (it is not trusted).
+            # The session's graph frame starts here: an anchor far from its nodes (Nordland: 440
+            # km of chain) turns a small rotation into a huge displacement, an ill-posed system
+            self.session_origin = cur.copy()
+            self.graph.add_node(key, np.eye(4))
             return
         info = np.asarray(odo.information, dtype=np.float64) if odo.ok else np.zeros((6, 6))
         if not np.any(info):
-            s = self.s
-            info = np.diag([s.fallback_rot_sigma_rad**-2] * 3 + [s.fallback_trans_sigma_m**-2] * 3)
+            info = fallback_information(self.s, self.odo_failures)
         # a floor of (1 rad, 100 m): a direction the source does not observe (e.g. the heading of a
         # standing train from GPS) must not make the system indeterminate
         info = info + np.diag([1.0] * 3 + [1e-4] * 3)
@@ -227,126 +239,6 @@ class Localizer:
         window = QueryWindow(np.stack(self.desc[lo : k + 1]), self._window_positions(lo, k), k)
         return self.rec.query(window)
 
-    # ------------------------------------------------------------------ gating
-    def _handle_match(self, k: int, m: PlaceMatch, rec: PlaceMatchRecord) -> None:
-        r = m.ref_idx
-        self.R_guess = self.map_poses[r, :3, :3] @ self.local[k][:3, :3].T
-        if m.score < self.min_score:
-            rec.reason = "low score"
-            return
-        if self.state is State.lost:
-            self._try_relocalize(k, m, rec)
-        else:
-            self._track(k, m, rec)
-
-    def _consistent(self, cands) -> object | None:
-        """fit_anchor over the recent candidates after greedy outlier removal: the worst-fitting
-        match is dropped until the rms is below ``consistency_m``; consistent when at least
-        ``consistency_window`` matches of this session remain and they span some distance."""
-        W = self.s.consistency_window
-        pool = [c for c in cands if self.session_of[c.k] == self.session]
-        while len(pool) >= W:
-            ks = [c.k for c in pool]
-            local = np.stack([self.local[i] for i in ks])
-            fit = fit_anchor(local, self.map_poses[[c.ref for c in pool]], self.axes)
-            if fit.rms_m <= self.s.consistency_m:
-                return fit if (W == 1 or fit.span_m >= 2.0) else None
-            pred = (fit.T_map_session[:3, :3] @ local[:, :3, 3].T).T + fit.T_map_session[:3, 3]
-            a, b = self.axes
-            res = np.linalg.norm(pred[:, [a, b]] - self.map_poses[[c.ref for c in pool]][:, [a, b], 3], axis=1)
-            pool.pop(int(np.argmax(res)))
-        return None
-
-    def _try_relocalize(self, k: int, m: PlaceMatch, rec: PlaceMatchRecord) -> None:
-        self.cands.append(_Candidate(k, m.ref_idx, m.score))
-        fit = self._consistent(self.cands)
-        if fit is None:
-            rec.reason = "lost: waiting for consistent matches"
-            return
-        T_anchor = fit.T_map_session
-        verified = self._verify(k, m.ref_idx)
-        if verified is not None:
-            T_v = self.map_poses[m.ref_idx] @ np.linalg.inv(verified) @ np.linalg.inv(self.local[k])
-            D = np.linalg.inv(T_anchor) @ T_v
-            ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
-            if np.linalg.norm(D[:3, 3]) < self.s.gate_m and ang < 20.0:
-                T_anchor = T_v  # the verified pose is finer than the fit of place positions
-        s = self.s
-        # a weak prior on the anchor at the fit: position-only matches along a straight road leave
-        # the roll about it unobservable; this keeps the system well posed without pinning it
-        weak = np.diag([s.anchor_prior_rot_sigma_rad**-2] * 3 + [s.anchor_prior_trans_sigma_m**-2] * 3)
-        self.graph.anchor_session(self.session, T_anchor, weak)
-        self.state = State.tracking
-        self.stats.relocalizations += 1
-        self.stats.events.append(f"frame {k}: relocalized (session {self.session}, fit rms {fit.rms_m:.2f} m)")
-        log.info("frame %d: relocalized in session %d (fit rms %.2f m over %d matches)", k, self.session, fit.rms_m, fit.n)
-        T_inv = np.linalg.inv(fit.T_map_session)
-        for c in list(self.cands)[:-1]:
-            # only the matches the anchor explains (the fit dropped the others)
-            p_local = T_inv @ self.map_poses[c.ref]
-            if np.linalg.norm(p_local[:3, 3] - self.local[c.k][:3, 3]) <= 2.0 * self.s.consistency_m:
-                self._add_constraint(c.k, c.ref, None, c.score)
-        self._add_constraint(k, m.ref_idx, verified, m.score)
-        rec.accepted, rec.verified, rec.reason = True, verified is not None, "relocalized"
-        self.cands.clear()
-        self.dist_since_accept = 0.0
-
-    def _track(self, k: int, m: PlaceMatch, rec: PlaceMatchRecord) -> None:
-        pred = self.graph.pose(NodeKey(self.session, k))
-        d = float(np.linalg.norm(pred[:3, 3] - self.map_poses[m.ref_idx, :3, 3]))
-        gate = max(self.s.gate_m, self.s.gate_sigmas * self.last_sigma)
-        if d > gate:
-            rec.reason = f"gated: {d:.1f} m from the estimate"
-            self.stats.rejected += 1
-            self.contra.append(_Candidate(k, m.ref_idx, m.score))
-            if self._consistent(self.contra) is not None:
-                self.rejections += 1
-            return
-        verified = self._verify(k, m.ref_idx) if self.stats.accepted % max(1, self.s.verify_every) == 0 else None
-        if not self._add_constraint(k, m.ref_idx, verified, m.score):
-            rec.reason = "rejected by the chi2 gate"
-            self.stats.rejected += 1
-            self.contra.append(_Candidate(k, m.ref_idx, m.score))
-            if self._consistent(self.contra) is not None:
-                self.rejections += 1
-            return
-        self.contra.clear()
-        self.rejections = 0
-        rec.accepted, rec.verified, rec.reason = True, verified is not None, "verified" if verified is not None else "gated in"
-        self.dist_since_accept = 0.0
-
-    def _verify(self, k: int, r: int) -> np.ndarray | None:
-        """T_query_ref (body frame) from geometric verification, or None."""
-        if self.verifier is None or self.ref_frame is None or self._query_frame is None:
-            return None
-        res = self.verifier.verify(self._query_frame, self.ref_frame(r))
-        return None if res is None else res.T_query_ref
-
-    def _add_constraint(self, k: int, r: int, T_q_r: np.ndarray | None, score: float) -> bool:
-        """Into the graph; False when the backend's chi2 gate rejects it."""
-        b, s = self.b, self.s
-        info = self._verified_info()
-        T = T_q_r
-        if T is None and s.appearance_constraint == "pose":
-            T = np.eye(4)  # at the place, facing its way; loose in rotation, place_position_sigma_m in position
-            info = np.diag([np.radians(s.appearance_rot_sigma_deg) ** -2] * 3 + [b.place_position_sigma_m**-2] * 3)
-        elif s.appearance_constraint not in ("pose", "position"):
-            from slam.errors import ConfigError
-
-            raise ConfigError(f"session.appearance_constraint must be pose or position, got {s.appearance_constraint!r}")
-        c = PlaceConstraint(NodeKey(self.session, k), self._ensure_map_node(r), T, info,
-                            b.place_position_sigma_m, RobustKernel(b.kernel), b.kernel_param, float(score))
-        if self.graph.add_place_constraint(c):
-            self.frames_since_accept = 0
-            self.stats.accepted += 1
-            self.stats.verified += int(T_q_r is not None)
-            return True
-        return False
-
-    def _verified_info(self) -> np.ndarray:
-        s = self.s
-        return np.diag([np.radians(s.verified_sigma_deg) ** -2] * 3 + [s.verified_sigma_m**-2] * 3)
-
     # ------------------------------------------------------------------ loss
     def _check_loss(self, k: int) -> None:
         if self.state is not State.tracking:
@@ -355,6 +247,9 @@ class Localizer:
             self._lose(k, f"{self.rejections} consistent matches contradict the estimate")
         elif self.dist_since_accept > self.s.lost_after_distance_m:
             self._lose(k, f"{self.dist_since_accept:.0f} m without an accepted place match")
+        elif self.last_sigma > self.s.lost_above_sigma_m:
+            # an estimate this unsure is none (and next to the fixed map it makes iSAM2 ill-posed)
+            self._lose(k, f"marginal position sigma {self.last_sigma:.0f} m")
 
     def _lose(self, k: int, why: str) -> None:
         log.info("frame %d: tracking lost (%s)", k, why)

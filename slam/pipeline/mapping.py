@@ -32,7 +32,7 @@ from slam.pipeline.framepass import run_frame_pass
 from slam.pipeline.odometry import OdometryChain
 from slam.pipeline.outputs import safe_name
 from slam.pipeline.recognition import make_descriptor
-from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.settings import EffectiveConfig, fallback_information
 from slam.pipeline.stages import StageStore, fingerprint
 from slam.pipeline.verify import Verifier
 
@@ -116,9 +116,11 @@ class MapBuilder:
         s = cfg.session
         self.fp_loops = fingerprint(self.fp_odo, self.fp_desc, s.loop_method, s.loop_exclude_frames, s.loop_min_score,
                                     s.loop_max_per_frame, s.verify, s.consistency_window)
-        self.fp_graph = fingerprint(self.fp_loops, c.backend.__dict__, s.fallback_rot_sigma_rad, s.fallback_trans_sigma_m)
+        self.fp_graph = fingerprint(self.fp_loops, c.backend.__dict__, s.fallback_rot_sigma_rad, s.fallback_trans_sigma_m,
+                                    "fallback grows with n")
         pr = c.place_recognition
-        self.fp_train = fingerprint(self.fp_graph, pr.method, pr.ds, pr.params, c.training.__dict__)
+        self.fp_train = fingerprint(self.fp_graph, pr.method, pr.ds, pr.params, c.training.__dict__,
+                                    s.augment_copies)
 
     def _p(self, stage: str, done: int, total: int) -> None:
         if self.progress is not None:
@@ -158,7 +160,7 @@ class MapBuilder:
 
             self._p("map: loop closures", 1, 1)
             return json.loads(path.read_text())["loops"]
-        verifier = Verifier.for_dataset(self.ds, self.cfg) if self.cfg.session.verify else None
+        verifier = Verifier.for_dataset(self.ds) if self.cfg.session.verify else None
         loops = find_loop_closures(self.ds, chain, D, self.cfg, verifier, self._p)
         atomic_write_json(path, {"loops": loops})
         self.stages.mark("loops", self.fp_loops, count=len(loops))
@@ -180,10 +182,12 @@ class MapBuilder:
         fixes = gps_by_frame(self.ds)
         has_gps = bool(fixes)
         init = _align_to_gps(chain.poses(), self.ds) if has_gps else chain.poses()
-        fallback = _fallback_info(self.cfg)
         g.add_node(NodeKey(0, 0), init[0])
+        fails = 0  # failed steps in a row: their constant-velocity guesses drift (settings.fallback_information)
         for k in range(1, self.n):
-            info = chain.information[k] if chain.ok[k] and np.any(chain.information[k]) else fallback
+            good = chain.ok[k] and np.any(chain.information[k])
+            fails = 0 if good else fails + 1
+            info = chain.information[k] if good else fallback_information(self.cfg.session, fails)
             g.add_node(NodeKey(0, k), init[k])
             g.add_odometry(NodeKey(0, k - 1), NodeKey(0, k), chain.rel[k], info)
         n_gps = 0
@@ -217,7 +221,16 @@ class MapBuilder:
         if self.stages.done("training", self.fp_train) and model_dir.exists():
             self._p("map: training", 1, 1)
             return model_dir
-        fit_place_model(self.cfg, D, planar_positions(poses, axes), model_dir, self._p, "map: training")
+        aug = None
+        copies = self.cfg.session.augment_copies
+        if copies and self.cfg.slam.place_recognition.method == "deepseqslam":
+            from slam.vpr_run import reference_augmentation
+
+            d = self.cfg.slam.descriptor
+            self._p("map: augmented reference copies", 0, 1)
+            aug = reference_augmentation(self.ds, d.name, d.params, self.n, copies, self.cfg.slam.training.seed)
+            self._p("map: augmented reference copies", 1, 1)
+        fit_place_model(self.cfg, D, planar_positions(poses, axes), model_dir, self._p, "map: training", aug)
         self.stages.mark("training", self.fp_train)
         self.ran.append("training")
         return model_dir
@@ -245,11 +258,6 @@ class MapBuilder:
         summary = {"frames": self.n, "loop closures": len(loops), "stages run": ", ".join(self.ran) or "none (resumed)",
                    "seconds": round(time.perf_counter() - t0, 2)}
         return MapBuildResult(self.dir, self.reference, self.ran, time.perf_counter() - t0, summary)
-
-
-def _fallback_info(cfg: EffectiveConfig) -> np.ndarray:
-    s = cfg.session
-    return np.diag([s.fallback_rot_sigma_rad**-2] * 3 + [s.fallback_trans_sigma_m**-2] * 3)
 
 
 def _verified_info(cfg: EffectiveConfig) -> np.ndarray:

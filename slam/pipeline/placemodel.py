@@ -54,9 +54,11 @@ def checkpoint_dir(model_dir: Path, ds: int, kwargs: dict[str, Any], descriptors
 
 
 def fit_place_model(cfg: EffectiveConfig, descriptors: np.ndarray, positions: np.ndarray | None, model_dir: Path,
-                    progress: ProgressFn | None = None, stage: str = "training") -> dict[str, Any]:
+                    progress: ProgressFn | None = None, stage: str = "training",
+                    augmented: np.ndarray | None = None) -> dict[str, Any]:
     """Fit the recognizer of ``place_recognition.method`` on the reference (N, D) descriptors and
-    (N, 2) positions (metres, map frame); returns what ``place_model.json`` records."""
+    (N, 2) positions (metres, map frame), with optional (A, N, D) descriptors of augmented copies
+    of the reference images (DeepSeqSLAM only); returns what ``place_model.json`` records."""
     pr = cfg.slam.place_recognition
     model_dir.mkdir(parents=True, exist_ok=True)
     info: dict[str, Any] = {"method": pr.method, "ds": pr.ds, "positions": pr.positions, "params": pr.params}
@@ -72,7 +74,8 @@ def fit_place_model(cfg: EffectiveConfig, descriptors: np.ndarray, positions: np
         except TypeError as exc:
             raise ConfigError(f"deepseqslam parameters (training.params / place_recognition.params): {exc}") from None
         pos = positions if rec.settings.position_frame is not None else None
-        result = rec.fit(descriptors, pos)
+        result = rec.fit(descriptors, pos, augmented=augmented)
+        info["augmented_copies"] = 0 if augmented is None else int(len(augmented))
         rec.save(model_dir / MODEL_FILE)
         info["file"] = MODEL_FILE
         info["train"] = {k: v for k, v in getattr(result, "__dict__", {}).items() if isinstance(v, (int, float, str))}

@@ -67,3 +67,23 @@ def fit_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tuple[int, 
     pred = (T[:3, :3] @ local_poses[:, :3, 3].T).T + T[:3, 3]
     rms = float(np.sqrt(np.mean(np.sum((pred[:, [a, b]] - q[:, [a, b]]) ** 2, axis=1))))
     return AnchorFit(T, rms, W, span)
+
+
+def consistent_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tuple[int, int], window: int,
+                      rms_m: float, min_span_m: float = 2.0) -> AnchorFit | None:
+    """The anchor of the largest self-consistent subset of W >= ``window`` matches, or None.
+
+    local_poses / ref_poses: (M, 4, 4) as in ``fit_anchor``. The worst-fitting match is dropped
+    until the rms residual is at most ``rms_m``; consistent when at least ``window`` matches remain
+    and they span ``min_span_m`` (a standing vehicle's matches say nothing about its heading)."""
+    keep = list(range(len(local_poses)))
+    a, b = axes
+    while len(keep) >= window:
+        fit = fit_anchor(local_poses[keep], ref_poses[keep], axes)
+        if fit.rms_m <= rms_m:
+            return fit if (window == 1 or fit.span_m >= min_span_m) else None
+        T = fit.T_map_session
+        pred = (T[:3, :3] @ local_poses[keep, :3, 3].T).T + T[:3, 3]
+        res = np.linalg.norm(pred[:, [a, b]] - ref_poses[keep][:, [a, b], 3], axis=1)
+        keep.pop(int(np.argmax(res)))
+    return None

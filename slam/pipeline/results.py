@@ -127,6 +127,7 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, lo
     query_gt = per_frame_gt(query_ds, frames)
     m["relocalizations"] = loc.stats.relocalizations
     m["tracking_losses"] = loc.stats.losses
+    m["map_tracking_constraints"] = loc.stats.map_tracked
     m["events"] = loc.stats.events[:50]
     if query_gt is not None and smap.T_gt_map is not None:
         ev.gt_map = inverse(smap.T_gt_map) @ query_gt

@@ -9,7 +9,9 @@
 from __future__ import annotations
 
 import logging
+import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -83,6 +85,27 @@ def _query_positions(cfg: EffectiveConfig, query_ds) -> tuple[np.ndarray | None,
     return None, "none"
 
 
+@contextmanager
+def loop_threads(n: int | None):
+    """At most ``n`` BLAS / OpenMP / torch threads inside (None: leave them). The per-frame work is
+    small matrix products, where extra threads mostly spin-wait (see SessionParams.loop_threads)."""
+    if n is None:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+
+    torch = sys.modules.get("torch")  # only when something already uses it (DeepSeqSLAM)
+    old = torch.get_num_threads() if torch is not None else None
+    try:
+        if torch is not None:
+            torch.set_num_threads(int(n))
+        with threadpool_limits(int(n)):
+            yield
+    finally:
+        if torch is not None:
+            torch.set_num_threads(old)
+
+
 def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int) -> tuple[LoopTrace, Any]:
     from slam.pipeline.adapters import place_image
     from slam.pipeline.localization import Localizer, State
@@ -93,7 +116,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     ref_ds = None
     verifier = None
     if cfg.session.verify:
-        verifier = Verifier.for_dataset(query_ds, cfg)
+        verifier = Verifier.for_dataset(query_ds, cfg.session.verification)
         if verifier is not None:
             ref_ds = smap.open_reference(cfg)
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
@@ -106,21 +129,22 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     state = []
     records = []
     t0 = time.perf_counter()
-    for k in range(frames):
-        frame = query_ds[k]
-        step = odo.step(frame)
-        loc.set_frame(frame)
-        d = descriptor.compute(place_image(frame))
-        out = loc.step(k, ts[k], None if k == 0 else step, d)
-        if out.record is not None:
-            records.append(out.record)
-        if out.state is State.tracking and out.pose is not None:
-            online[k] = out.pose
-            claimed[k] = out.claimed
-        sigma[k] = out.sigma_m
-        state.append((out.state.value, out.session))
-        if progress is not None:
-            progress("localize", k + 1, frames)
+    with loop_threads(cfg.session.loop_threads):
+        for k in range(frames):
+            frame = query_ds[k]
+            step = odo.step(frame)
+            loc.set_frame(frame)
+            d = descriptor.compute(place_image(frame))
+            out = loc.step(k, ts[k], None if k == 0 else step, d)
+            if out.record is not None:
+                records.append(out.record)
+            if out.state is State.tracking and out.pose is not None:
+                online[k] = out.pose
+                claimed[k] = out.claimed
+            sigma[k] = out.sigma_m
+            state.append((out.state.value, out.session))
+            if progress is not None:
+                progress("localize", k + 1, frames)
     seconds = time.perf_counter() - t0
     trace = LoopTrace(ts, online, claimed, np.stack(loc.local), records, sigma, state, seconds)
     return trace, loc

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from slam.config import SlamConfig, apply_overrides, load_config, read_config_file, to_dict
 from slam.fileio import atomic_write_text
 
@@ -22,9 +24,15 @@ class SessionParams:
     loop_exclude_frames: int = 50  # ignore candidates this close in time (they are odometry's job)
     loop_min_score: float = 0.0  # minimum recognizer confidence for a loop candidate
     loop_max_per_frame: int = 1
+    # --- mapping: the place model ----------------------------------------------------------------
+    # photometrically augmented copies of the reference images DeepSeqSLAM is fitted with (each
+    # training window frame picks one of the copies; slam.vpr_run.reference_augmentation)
+    augment_copies: int = 0
     # --- localization: gating of place matches -------------------------------------------------
     consistency_window: int = 8  # consecutive matches that must agree with odometry to (re)localize
     consistency_m: float = 2.0  # rms residual of those matches after a rigid fit to odometry
+    # fewer consistent matches relocalize when the newest is geometrically verified (0: off)
+    consistency_window_verified: int = 0
     # while tracking, a match is accepted when its place lies within max(gate_m, gate_sigmas x the
     # estimate's marginal position sigma) of the prediction: the gate widens with the drift
     gate_m: float = 6.0
@@ -44,19 +52,41 @@ class SessionParams:
     appearance_rot_sigma_deg: float = 15.0
     verify_every: int = 5  # verify every n-th accepted match (each one loads the reference frame)
     verify: bool = True  # geometric verification where images and calibration allow
+    # keyword arguments of loop_closure.verification.verify for the localization session's matches
+    # (features, min_inliers, ratio, ransac_px, max_depth); the mapping session's loop closures
+    # keep verify's defaults (a false loop bends the whole map, a false match while tracking is
+    # also gated by the estimate)
+    verification: dict[str, Any] = field(default_factory=dict)
+    # a verified pose farther than this from its reference view is implausible for the same route
+    verify_max_offset_m: float = 5.0
+    verify_max_angle_deg: float = 15.0
+    # while tracking, a frame with no accepted match is verified against the map place nearest to
+    # its predicted pose (when that lies within gate_m): the map tracks the pose when the place
+    # recognizer or the odometry fail (0: off; n: at most every n-th frame)
+    track_map_every: int = 0
     verified_sigma_m: float = 0.5  # translation sigma of a verified relative-pose constraint
     verified_sigma_deg: float = 3.0
     # the system claims to be localized while tracking AND the marginal position sigma of the
     # current frame (iSAM2) is below this: during long odometry-only stretches it stops claiming
     claim_sigma_m: float = 4.0
+    claim_sigma_deg: float = 180.0  # ... and the marginal heading sigma (deg) below this
     # --- tracking loss --------------------------------------------------------------------------
     lost_after_odometry_failures: int = 10  # consecutive failed odometry steps -> lost
     lost_after_rejections: int = 15  # consecutive self-consistent matches the estimate contradicts -> lost
     lost_after_distance_m: float = 200.0  # travelled without any accepted constraint -> lost
-    # the edge of a failed odometry step (the source's constant-velocity guess): about the motion
-    # of a car between two frames, so the attitude cannot wander across a tracking gap
+    lost_above_sigma_m: float = 50.0  # marginal position sigma above this -> lost
+    # the edge of a failed odometry step (the source's constant-velocity guess): the n-th failed
+    # step in a row gets n x these sigmas, since the guess drifts with the vehicle's acceleration
+    # and turn rate, so its error grows about linearly with n (measured on synthetic-night stereo:
+    # rms 0.18 m / 0.3 deg at n = 1, 1.0 m / 4.2 deg at n = 10; see the synthetic preset)
     fallback_rot_sigma_rad: float = 0.05
     fallback_trans_sigma_m: float = 1.5
+    # --- compute ---------------------------------------------------------------------------------
+    # threads (BLAS, OpenMP, torch) in the per-frame loop; None: the libraries' defaults. Its work
+    # is small matrix products where a second thread mostly spin-waits: one DeepSeqSLAM query
+    # (2048 units) took 1.3-1.6 s wall / 0.82-1.03 s CPU with the default 2 threads and 0.41-0.58 s
+    # / 0.28-0.30 s with 1, on the shared 2-core machine
+    loop_threads: int | None = 1
     # --- evaluation -------------------------------------------------------------------------------
     place_tolerance_m: float = 5.0  # a place match is correct when the frames' gt are this close
     max_frames: int | None = None  # use only the first N query frames (quick looks)
@@ -78,6 +108,12 @@ class EffectiveConfig:
 
     def save(self, path: Path | str) -> Path:
         return atomic_write_text(path, self.to_yaml())
+
+
+def fallback_information(s: SessionParams, n: int) -> np.ndarray:
+    """(6, 6) information of the n-th (n >= 1) failed odometry step in a row: n x the fallback sigmas."""
+    n = max(1, int(n))
+    return np.diag([(n * s.fallback_rot_sigma_rad) ** -2] * 3 + [(n * s.fallback_trans_sigma_m) ** -2] * 3)
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
@@ -104,4 +140,4 @@ def load_session_config(path: Path | str | None, overrides: dict[str, Any] | Non
     return EffectiveConfig(cfg, params)
 
 
-__all__ = ["EffectiveConfig", "SessionParams", "load_session_config", "load_config"]
+__all__ = ["EffectiveConfig", "SessionParams", "fallback_information", "load_session_config", "load_config"]

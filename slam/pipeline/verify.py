@@ -12,7 +12,6 @@ from frontend.base import StereoRig
 from slam.datasets.base import Dataset, Frame
 from slam.geometry import inverse
 from slam.pipeline.adapters import place_image_name
-from slam.pipeline.settings import EffectiveConfig
 
 log = logging.getLogger(__name__)
 
@@ -36,12 +35,13 @@ class Verifier:
         self.params = dict(params)
 
     @staticmethod
-    def for_dataset(dataset: Dataset, cfg: EffectiveConfig) -> "Verifier | None":
+    def for_dataset(dataset: Dataset, params: dict | None = None) -> "Verifier | None":
         """A verifier when the dataset has a calibrated camera; None otherwise (e.g. Nordland's
-        uncalibrated 64x32 frames): matches then stay appearance-only."""
+        uncalibrated 64x32 frames): matches then stay appearance-only. ``params``: keyword
+        arguments of ``loop_closure.verification.verify`` (default: its own defaults)."""
         if dataset.rig is None:
             return None
-        return Verifier(dataset.rig, cfg.slam.place_recognition.params.get("verification", {}))
+        return Verifier(dataset.rig, params or {})
 
     def _depth(self, frame: Frame) -> np.ndarray | None:
         d = frame.images.get("depth")
@@ -64,7 +64,7 @@ class Verifier:
         except TypeError as exc:
             from slam.errors import ConfigError
 
-            raise ConfigError(f"place_recognition.params.verification: {exc}") from None
+            raise ConfigError(f"verification parameters {self.params}: {exc}") from None
         if not res.ok:
             return None
         if not res.metric:

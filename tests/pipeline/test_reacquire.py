@@ -1,0 +1,133 @@
+"""Relocalization with verified matches, map tracking and the growing odometry fallback, on a
+simulated traversal (no images: a fake recognizer and a fake geometric verifier)."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from frontend.base import OdometryStep
+from loop_closure.base import PlaceMatch
+from slam.evaluation.reloc import evaluate_relocalization
+from slam.geometry import from_rotvec, inverse
+from slam.pipeline.localization import Localizer, State
+from slam.pipeline.relocalize import consistent_anchor
+from slam.pipeline.settings import fallback_information, load_session_config
+
+
+def route(n, step, turn_every=60, lateral=0.0):
+    """A rectangle-ish route: straight runs with 90 deg turns spread over 6 frames."""
+    poses, T = [], from_rotvec([0, 0, 0], [0, lateral, 0])
+    for k in range(n):
+        poses.append(T.copy())
+        turn = np.radians(15) if (k % turn_every) >= turn_every - 6 else 0.0
+        T = T @ from_rotvec([0, 0, turn], [step, 0, 0])
+    return np.stack(poses)
+
+WRONG_RUN = 13  # frames 0..12: a confidently, consistently wrong run of matches (perceptual aliasing)
+OFFSET = 150  # ... naming the places 150 frames further down the route
+
+
+class AliasedRecognizer:
+    """The true place, except a wrong run at the start (and ``outage`` frames naming far places)."""
+
+    ds = 5
+
+    def __init__(self, ref, gt, outage=range(0)):
+        self.ref, self.gt, self.outage = ref, gt, outage
+
+    def query(self, window):
+        k = window.query_idx
+        true = int(np.argmin(np.linalg.norm(self.ref[:, :2, 3] - self.gt[k, :2, 3], axis=1)))
+        if k < WRONG_RUN or k in self.outage:
+            return PlaceMatch(k, (true + OFFSET) % len(self.ref), 0.99)
+        return PlaceMatch(k, true, 0.99)
+
+
+@dataclass
+class _Frame:
+    index: int
+
+
+@dataclass
+class _Verified:
+    T_query_ref: np.ndarray
+
+
+class TruthVerifier:
+    """Confirms a match with its true relative pose when the two places are within 3 m."""
+
+    def __init__(self, ref, gt):
+        self.ref, self.gt, self.calls = ref, gt, 0
+
+    def verify(self, query, ref):
+        self.calls += 1
+        k, r = query.index, ref.index
+        if np.linalg.norm(self.ref[r, :3, 3] - self.gt[k, :3, 3]) > 3.0:
+            return None
+        return _Verified(inverse(self.gt[k]) @ self.ref[r])
+
+
+def run(session: dict, n=200, outage=range(0), odo_fail=range(0), verifier=True):
+    rng = np.random.default_rng(5)
+    ref = route(n, 3.0)
+    gt = route(n, 3.0, lateral=1.0)
+    cfg = load_session_config(None, {"session": session})
+    ver = TruthVerifier(ref, gt) if verifier else None
+    loc = Localizer(cfg, ref, AliasedRecognizer(ref, gt, outage), (0, 1), ver, _Frame)
+    info = np.diag([1e4] * 3 + [1e2] * 3)
+    online = np.full((n, 4, 4), np.nan)
+    claimed = np.zeros(n, bool)
+    for k in range(n):
+        odo = None
+        if k > 0:
+            rel = inverse(gt[k - 1]) @ gt[k] @ from_rotvec([0, 0, rng.normal(0, 0.002)], rng.normal(0, 0.02, 3))
+            # a failed step: the constant-velocity guess of a straight road
+            odo = OdometryStep(from_rotvec([0, 0, 0], [3.0, 0, 0]), np.zeros((6, 6)), False) if k in odo_fail else \
+                OdometryStep(rel, info, True)
+        loc.set_frame(_Frame(k))
+        out = loc.step(k, float(k), odo, np.zeros(4, np.float32))
+        if out.state is State.tracking:
+            online[k], claimed[k] = out.pose, out.claimed
+    return evaluate_relocalization(online, claimed, gt), loc
+
+
+def test_fallback_information_grows_with_failures_in_a_row():
+    s = load_session_config(None).session
+    one, four = fallback_information(s, 1), fallback_information(s, 4)
+    assert np.allclose(np.sqrt(1 / np.diag(one)), [s.fallback_rot_sigma_rad] * 3 + [s.fallback_trans_sigma_m] * 3)
+    assert np.allclose(np.diag(one) / np.diag(four), 16.0)
+
+
+def test_consistent_anchor_finds_the_agreeing_subset():
+    ref = route(60, 3.0)
+    T = from_rotvec([0, 0, 0.4], [10.0, -5.0, 0])
+    local = inverse(T) @ ref[:20]  # the odometry of 20 frames at places 0..19, in another frame
+    places = ref[:20].copy()
+    places[[3, 11]] = ref[[45, 50]]  # two wrong matches
+    fit = consistent_anchor(local, places, (0, 1), window=12, rms_m=2.0)
+    assert fit is not None and fit.n == 18 and np.allclose(fit.T_map_session, T, atol=1e-6)
+    assert consistent_anchor(local, places, (0, 1), window=19, rms_m=2.0) is None
+
+
+def test_a_verified_match_relocalizes_sooner_and_the_wrong_run_is_never_claimed():
+    slow, _ = run({"consistency_window": 16})
+    fast, loc = run({"consistency_window": 16, "consistency_window_verified": 6})
+    for m in (slow, fast):
+        assert m.reloc_precision == 1.0  # the 13 agreeing wrong matches never anchored the session
+    assert fast.time_to_first_reloc_frames < slow.time_to_first_reloc_frames
+    assert fast.time_to_first_reloc_frames <= WRONG_RUN + 8
+    assert loc.stats.relocalizations == 1
+    # without a verifier the short window is not enough
+    unverified, _ = run({"consistency_window": 16, "consistency_window_verified": 6}, verifier=False)
+    assert unverified.time_to_first_reloc_frames == slow.time_to_first_reloc_frames
+
+
+def test_map_tracking_bridges_an_outage_of_recognizer_and_odometry():
+    gap = range(100, 140)
+    base = {"consistency_window": 16, "fallback_trans_sigma_m": 0.3, "fallback_rot_sigma_rad": 0.01,
+            "lost_after_odometry_failures": 100}
+    off, _ = run(base, outage=gap, odo_fail=gap)
+    on, loc = run({**base, "track_map_every": 1}, outage=gap, odo_fail=gap)
+    assert loc.stats.map_tracked >= 30
+    assert on.reloc_precision == 1.0
+    assert on.reloc_recall > off.reloc_recall + 0.1  # without it the growing sigma stops the claim
