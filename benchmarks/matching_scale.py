@@ -43,7 +43,7 @@ def _peak_rss_mb() -> float:
 
 
 def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int, seqslam_metric: str,
-            block_rows: int, pca: int | None, head_rank: int = 0) -> dict:
+            block_rows: int, pca: int | None) -> dict:
     """Fit + match_topk of one method in this process -> the JSON record."""
     import numpy as np
 
@@ -73,7 +73,7 @@ def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int
         torch.set_num_threads(threads)
         from loop_closure.deepseqslam import DeepSeqSLAM
 
-        params = {"epochs": 0, "hidden": 512, "head_rank": head_rank}
+        params = {"epochs": 0, "hidden": 512}
         rec = DeepSeqSLAM(ds=ds, **params)
     else:
         raise ValueError(f"unknown method {method!r}")
@@ -89,7 +89,32 @@ def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int
                "threads": threads, "params": params, "top1_hit_rate": round(hit, 4)}
     if method == "deepseqslam":
         rec_out.update(_flop_budget(rec, frames, ds))
+        rec_out.update(_versus_nn_lstm(rec, query))
     return rec_out
+
+
+def _versus_nn_lstm(rec, query, rows: int = 2048) -> dict:
+    """Same-run baseline: the plain forward (``nn.LSTM`` over each window, ``nn.Linear``, softmax,
+    top-1) against ``match_topk``'s path on the same first ``rows`` query windows."""
+    import numpy as np
+    import torch
+
+    from loop_closure.deepseqslam.train import build_inputs
+    from loop_closure.deepseqslam.windows import window_indices
+
+    sub = query[:rows]
+    feats = rec._features(sub)[None]
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for a in range(0, len(sub), rec.block_rows):
+            x = build_inputs(feats, window_indices(len(sub), rec.ds, np.arange(a, min(len(sub), a + rec.block_rows))))
+            torch.softmax(rec.net(torch.from_numpy(x)), dim=1).max(dim=1)
+    plain = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rec.match_topk(sub, None, k=1)
+    fast = time.perf_counter() - t0
+    return {"nn_lstm_seconds_first_rows": round(plain, 2), "seconds_first_rows": round(fast, 2),
+            "rows_compared": len(sub), "speedup_vs_nn_lstm": round(plain / fast, 2)}
 
 
 def _flop_budget(rec, frames: int, ds: int) -> dict:
@@ -123,15 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pca", type=int, default=512,
                     help="baselines project descriptors onto this many principal axes (0: off); DeepSeqSLAM whitens to 512 itself")
     ap.add_argument("--seqslam-metric", default="euclidean", choices=("euclidean", "sad", "cosine"))
-    ap.add_argument("--head-rank", type=int, default=0,
-                    help="DeepSeqSLAM two-stage approximate classifier in this many dims (0: exact, the default)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         _limit_threads(a.threads)
-        rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows, a.pca or None,
-                      a.head_rank)
+        rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows, a.pca or None)
         print(json.dumps(rec), flush=True)
         return 0
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
@@ -151,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         cmd = [sys.executable, __file__, "--child", m, "--frames", str(a.frames), "--dim", str(a.dim), "--ds", str(a.ds),
                "--threads", str(a.threads), "--seed", str(a.seed), "--block-rows", str(a.block_rows),
-               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca), "--head-rank", str(a.head_rank)]
+               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca)]
         # A fresh process per method: its peak RSS is that method's alone.
         p = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if p.returncode != 0:

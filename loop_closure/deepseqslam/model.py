@@ -76,8 +76,10 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
     of each window; window_pos: (B, T, P) position features of each window or None.
     Why not ``nn.LSTM``: sliding windows share frames, so the input projection W_ih d is computed
     once per frame (M rows) instead of once per window step (B x T rows), the first step skips
-    the recurrent product (h_0 = 0), and the gates are updated in place with one sigmoid call
-    for (i, f, o): 2-3x faster on CPU."""
+    the recurrent product (h_0 = 0), and a window can be scored alone (``DeepSeqSLAM.query``).
+    Measured: the LSTM part takes 1.45x less CPU time than ``nn.LSTM`` (4000 windows, ds 10, one
+    thread); a whole 35,768 x 35,768 match is only 1.03x faster, the classifier dominates
+    (benchmarks/matching_scale.py, ``speedup_vs_nn_lstm``)."""
     h_dim, d = net.cfg.hidden, net.cfg.descriptor_dim
     perm = _ifog(h_dim).to(xp.device)
     w_hh_t = net.lstm.weight_hh_l0[perm].t()
@@ -115,48 +117,3 @@ def head_topk(net: DeepSeqNet, h: torch.Tensor, k: int,
     top, idx = prob.max(dim=1, keepdim=True) if k == 1 else prob.topk(k, dim=1)
     return idx, top
 
-
-@dataclass(frozen=True)
-class CoarseHead:
-    """The classifier projected onto its top principal directions, for two-stage matching:
-    basis (H, r) and projected weights (N, r) (``coarse_head``)."""
-
-    basis: torch.Tensor
-    weight: torch.Tensor
-
-
-@torch.no_grad()
-def coarse_head(net: DeepSeqNet, rank: int) -> CoarseHead:
-    """Top-``rank`` principal directions of the head's rows (eigenvectors of W^T W, H x H)."""
-    w = net.head.weight
-    _, vecs = torch.linalg.eigh(w.t() @ w)
-    basis = vecs[:, -rank:].contiguous()
-    return CoarseHead(basis, (w @ basis).contiguous())
-
-
-@torch.no_grad()
-def head_topk_two_stage(net: DeepSeqNet, h: torch.Tensor, k: int, coarse: CoarseHead, candidates: int = 32,
-                        extra_logits: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Approximate ``head_topk``: logits of all N places in the r-dim projection ((B, r) x (r, N):
-    H / r times fewer multiply-adds), exact logits for the best ``candidates`` of each row, top-k
-    among those. The softmax denominator uses the exact logits of the candidates and the
-    projected ones elsewhere. Exact whenever the true top-k are among the candidates."""
-    bias = net.head.bias
-    logits = torch.addmm(bias, h @ coarse.basis, coarse.weight.t())  # (B, N), approximate
-    if extra_logits is not None:
-        logits += extra_logits
-    c = min(max(candidates, k), logits.shape[1])
-    cand = logits.topk(c, dim=1).indices  # (B, C)
-    w = net.head.weight
-    # Exact logits of the candidates in row chunks: W[cand] is (rows, C, H), kept to ~8 MB.
-    step = max(1, (2 ** 21) // max(1, c * w.shape[1]))
-    exact = torch.cat([torch.einsum("bh,bch->bc", h[i:i + step], w[cand[i:i + step]]) for i in range(0, len(h), step)])
-    exact += bias[cand]
-    if extra_logits is not None:
-        exact += extra_logits.gather(1, cand)
-    top = torch.maximum(logits.max(dim=1, keepdim=True).values, exact.max(dim=1, keepdim=True).values)
-    # Denominator: projected logits outside the candidates + exact ones inside (no cancellation).
-    rest = (logits - top).exp_().scatter_(1, cand, 0.0).sum(dim=1, keepdim=True)
-    total = rest + (exact - top).exp().sum(dim=1, keepdim=True)
-    best, order = exact.topk(min(k, c), dim=1)
-    return cand.gather(1, order), (best - top).exp_() / total

@@ -92,8 +92,6 @@ class DeepSeqSLAMSettings:
     imprint: bool | None = None
     imprint_scale: float = 30.0
     motion_sigma_m: float | str | None = None  # relative positions: window-shape term, metres or "auto"; 0: off
-    head_rank: int = 0  # > 0: two-stage approximate matching in this many dims (model.head_topk_two_stage)
-    head_candidates: int = 32
     extra: dict = field(default_factory=dict)
 
 
@@ -160,13 +158,6 @@ class DeepSeqSLAM:
                              f"position_frame='relative'), got position_frame={s.position_frame!r}")
         if s.motion_sigma_m != "auto":
             s.motion_sigma_m = float(s.motion_sigma_m)
-        if not (_non_negative(s.head_rank) and float(s.head_rank).is_integer()):
-            raise ValueError(f"head_rank must be an integer >= 0 (0: exact classifier), got {s.head_rank!r}")
-        if not (_non_negative(s.head_candidates) and float(s.head_candidates).is_integer() and s.head_candidates >= 1):
-            raise ValueError(f"head_candidates must be an integer >= 1, got {s.head_candidates!r}")
-        s.head_rank, s.head_candidates = int(s.head_rank), int(s.head_candidates)
-        if s.head_rank >= hidden:
-            raise ValueError(f"head_rank {s.head_rank} must be below hidden {hidden} (0: exact classifier)")
         if s.imprint is None:
             s.imprint = True
         if s.integrator_init is None:
@@ -184,7 +175,6 @@ class DeepSeqSLAM:
         self.ref_positions: np.ndarray | None = None
         self.ref_shapes: np.ndarray | None = None  # (N, 2 ds) reference window shapes (motion term)
         self.train_result = None
-        self._coarse = None  # (head_rank, model.CoarseHead) cached for the current weights
 
     # -- preprocessing --------------------------------------------------------------------------
     def _fit_features(self, d: np.ndarray) -> None:
@@ -271,7 +261,6 @@ class DeepSeqSLAM:
                            forget_bias=s.forget_bias, integrator_init=s.integrator_init,
                            position_gain=s.position_gain, imprint=s.imprint, imprint_scale=s.imprint_scale,
                            checkpoint_dir=self.checkpoint_dir, resume=self.resume)
-        self._coarse = None
         self.net, self.train_result = train(bank, p, self.norm, self.ds, mcfg, tcfg)
         self.net.eval()
         log.info("DeepSeqSLAM trained: %d places, %d epochs, train accuracy %.3f, %.1f s", len(d),
@@ -344,35 +333,20 @@ class DeepSeqSLAM:
 
     def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
         """Top-k places per query frame without holding (M, N): blocks of ``block_rows`` rows;
-        scores = softmax probabilities, confidence = top-1 probability. With ``head_rank`` > 0 the
-        classifier runs in two stages (approximate; see ``model.head_topk_two_stage``)."""
+        scores = softmax probabilities, confidence = top-1 probability."""
         return self._topk(descriptors, positions, k)
 
     def _topk(self, descriptors: np.ndarray, positions: np.ndarray | None, k: int, ends: np.ndarray | None = None,
               use_motion: bool = True) -> TopKMatches:
-        from loop_closure.deepseqslam.model import head_topk, head_topk_two_stage
+        from loop_closure.deepseqslam.model import head_topk
 
         m = len(descriptors) if ends is None else len(ends)
         idx = np.zeros((m, min(k, self.places)), np.int64)
         sc = np.zeros(idx.shape, np.float32)
-        s = self.settings
-        coarse = self._coarse_head() if s.head_rank > 0 else None
         for a, h, motion in self._states(descriptors, positions, ends, use_motion):
-            if coarse is None:
-                bi, bs = head_topk(self.net, h, k, motion)
-            else:
-                bi, bs = head_topk_two_stage(self.net, h, k, coarse, s.head_candidates, motion)
+            bi, bs = head_topk(self.net, h, k, motion)
             idx[a:a + len(h)], sc[a:a + len(h)] = bi.cpu().numpy(), bs.cpu().numpy()
         return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
-
-    def _coarse_head(self):
-        """The projected classifier for ``head_rank``, computed once per set of weights."""
-        from loop_closure.deepseqslam.model import coarse_head
-
-        rank = self.settings.head_rank
-        if self._coarse is None or self._coarse[0] != rank:
-            self._coarse = (rank, coarse_head(self.net, rank))
-        return self._coarse[1]
 
     def query(self, window: QueryWindow) -> PlaceMatch:
         """The place named by one window (ds, D) (shorter windows are padded with their first frame

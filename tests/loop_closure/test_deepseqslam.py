@@ -165,18 +165,3 @@ def test_fast_window_inference_equals_torch_lstm(positions):
     top = m.match_topk(desc, xy if positions else None, k=1)
     np.testing.assert_allclose(top.confidence, prob.max(dim=1).values.numpy(), rtol=1e-4)
 
-
-def test_two_stage_head_is_exact_with_all_candidates_and_close_with_few():
-    desc = _traversal(n=120, d=16, seed=5)
-    query = desc + 0.3 * np.random.default_rng(6).normal(size=desc.shape).astype(np.float32)
-    m = _small(epochs=0, hidden=64)
-    m.fit(desc)
-    exact = m.match_topk(query, k=3)
-    m.settings.head_rank, m.settings.head_candidates = 4, 120  # every place is a candidate: exact
-    full = m.match_topk(query, k=3)
-    np.testing.assert_array_equal(full.idx, exact.idx)
-    np.testing.assert_allclose(full.scores, exact.scores, rtol=1e-4, atol=1e-6)
-    m.settings.head_rank, m.settings.head_candidates = 16, 8
-    approx = m.match_topk(query, k=1)
-    assert np.mean(approx.idx[:, 0] == exact.idx[:, 0]) >= 0.95
-    np.testing.assert_allclose(approx.confidence, exact.confidence, atol=0.05)

@@ -164,7 +164,7 @@ def test_motion_term_skips_windows_clipped_at_the_start_and_settings_are_validat
     short = m.query(QueryWindow(desc[100:103], xy[100:103], 102))  # padded window: no motion term
     m.settings.motion_sigma_m = 0.0
     assert short == m.query(QueryWindow(desc[100:103], xy[100:103], 102))
-    for bad in ({"head_rank": 2.5}, {"head_rank": -1}, {"head_rank": 64}, {"head_candidates": 0},
-                {"position_frame": "relative", "motion_sigma_m": True}):
+    for bad in ({"position_frame": "relative", "motion_sigma_m": True},
+                {"position_frame": "relative", "motion_sigma_m": float("nan")}):
         with pytest.raises(ValueError):
             DeepSeqSLAM(ds=8, hidden=64, **bad)
