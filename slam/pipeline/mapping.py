@@ -119,8 +119,10 @@ class MapBuilder:
         self.fp_graph = fingerprint(self.fp_loops, c.backend.__dict__, s.fallback_rot_sigma_rad, s.fallback_trans_sigma_m,
                                     "fallback grows with n")
         pr = c.place_recognition
+        # pr.positions decides the network's position input (none / relative / absolute): a map
+        # trained without it must not be reused silently by a run that asks for it.
         self.fp_train = fingerprint(self.fp_graph, pr.method, pr.ds, pr.params, c.training.__dict__,
-                                    s.augment_copies)
+                                    s.augment_copies, pr.positions)
 
     def _p(self, stage: str, done: int, total: int) -> None:
         if self.progress is not None:

@@ -56,3 +56,15 @@ def test_robotcar_fixture_runs_end_to_end(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 12 and m["reference"] == "robotcar-day"
     assert "reloc_recall" in m and "pr_auc" in m
+
+
+def test_map_retrains_when_the_position_input_changes(tmp_path):
+    """A map trained with positions `none` must not be reused by a run asking for `odometry`
+    (the model would silently ignore the positions)."""
+    from slam.pipeline.mapping import MapBuilder
+
+    fps = {}
+    for mode in ("none", "odometry"):
+        cfg = load_session_config(None, {"place_recognition": {"positions": mode}}, None, "x")
+        fps[mode] = MapBuilder("synthetic-day", cfg, tmp_path / "map", None).fp_train
+    assert fps["none"] != fps["odometry"]
