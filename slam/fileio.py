@@ -75,3 +75,23 @@ def text_lines(path: Path | str, comment: str | None = "#", what: str = "text fi
         if not line or (comment and line.startswith(comment)):
             continue
         yield n, line
+
+
+def parse_floats(path: Path, n: int, line: str, count: int | None, what: str, sep: str | None = None,
+                 min_count: int | None = None) -> "np.ndarray":
+    """The numbers of one line of ``path`` (line number n) as a float64 array: exactly ``count``
+    (or at least ``min_count``), all finite; else a FileFormatError naming the file and line."""
+    import numpy as np  # here: this module is imported by the CLI at start-up
+
+    parts = [p.strip() for p in line.split(sep)] if sep else line.replace(",", " ").split()
+    if count is not None and len(parts) != count:
+        raise FileFormatError(path, f"{count} numbers per row ({what}), found {len(parts)}", n, line)
+    if min_count is not None and len(parts) < min_count:
+        raise FileFormatError(path, f"at least {min_count} numbers per row ({what}), found {len(parts)}", n, line)
+    try:
+        vals = np.array([float(p) for p in parts], dtype=np.float64)
+    except ValueError:
+        raise FileFormatError(path, f"numbers ({what})", n, line) from None
+    if not np.all(np.isfinite(vals)):
+        raise FileFormatError(path, f"finite numbers ({what})", n, line)
+    return vals

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from slam.errors import FileFormatError, TrajectoryError
-from slam.fileio import atomic_write_text, text_lines
+from slam.fileio import atomic_write_text, parse_floats, text_lines
 from slam.geometry import Trajectory, from_quat, to_quat
 
 log = logging.getLogger(__name__)
@@ -26,19 +26,6 @@ class TrajectoryFormat(str, Enum):
 
 def _data_lines(path: Path):
     return text_lines(path, what="trajectory file")
-
-
-def _floats(path: Path, n: int, line: str, count: int, what: str, sep: str | None = None) -> np.ndarray:
-    parts = line.split(sep) if sep else line.replace(",", " ").split()
-    if len(parts) != count:
-        raise FileFormatError(path, f"{count} numbers per row ({what}), found {len(parts)}", n, line)
-    try:
-        vals = np.array([float(p) for p in parts], dtype=np.float64)
-    except ValueError:
-        raise FileFormatError(path, f"numbers ({what})", n, line) from None
-    if not np.all(np.isfinite(vals)):
-        raise FileFormatError(path, f"finite numbers ({what})", n, line)
-    return vals
 
 
 def _check(path: Path, traj: Trajectory) -> Trajectory:
@@ -67,7 +54,7 @@ def _check(path: Path, traj: Trajectory) -> Trajectory:
 def read_tum(path: Path | str) -> Trajectory:
     """TUM: ``timestamp tx ty tz qx qy qz qw`` per line, ``#`` comments."""
     path = Path(path)
-    rows = [_floats(path, n, line, 8, "timestamp tx ty tz qx qy qz qw") for n, line in _data_lines(path)]
+    rows = [parse_floats(path, n, line, 8, "timestamp tx ty tz qx qy qz qw") for n, line in _data_lines(path)]
     if not rows:
         raise FileFormatError(path, "at least one pose row 'timestamp tx ty tz qx qy qz qw', the file has none")
     a = np.stack(rows)
@@ -81,7 +68,7 @@ def read_tum(path: Path | str) -> Trajectory:
 def read_kitti(path: Path | str, times: Path | str | None = None, rate_hz: float = 10.0) -> Trajectory:
     """KITTI: 12 numbers per line, the row-major 3x4 [R|t]. Timestamps from ``times`` or ``rate_hz``."""
     path = Path(path)
-    rows = [_floats(path, n, line, 12, "row-major 3x4 pose matrix") for n, line in _data_lines(path)]
+    rows = [parse_floats(path, n, line, 12, "row-major 3x4 pose matrix") for n, line in _data_lines(path)]
     if not rows:
         raise FileFormatError(path, "at least one pose row of 12 numbers, the file has none")
     a = np.stack(rows).reshape(-1, 3, 4)
@@ -89,7 +76,7 @@ def read_kitti(path: Path | str, times: Path | str | None = None, rate_hz: float
     poses[:, :3, :] = a
     if times is not None:
         times = Path(times)
-        t = np.array([_floats(times, n, line, 1, "one timestamp in seconds")[0] for n, line in _data_lines(times)])
+        t = np.array([parse_floats(times, n, line, 1, "one timestamp in seconds")[0] for n, line in _data_lines(times)])
         if len(t) != len(poses):
             raise FileFormatError(times, f"{len(poses)} timestamps (one per pose of {path.name}), found {len(t)}")
     else:

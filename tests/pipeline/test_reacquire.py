@@ -12,16 +12,7 @@ from slam.geometry import from_rotvec, inverse
 from slam.pipeline.localization import Localizer, State
 from slam.pipeline.relocalize import consistent_anchor
 from slam.pipeline.settings import fallback_information, load_session_config
-
-
-def route(n, step, turn_every=60, lateral=0.0):
-    """A rectangle-ish route: straight runs with 90 deg turns spread over 6 frames."""
-    poses, T = [], from_rotvec([0, 0, 0], [0, lateral, 0])
-    for k in range(n):
-        poses.append(T.copy())
-        turn = np.radians(15) if (k % turn_every) >= turn_every - 6 else 0.0
-        T = T @ from_rotvec([0, 0, turn], [step, 0, 0])
-    return np.stack(poses)
+from .test_localizer import route
 
 WRONG_RUN = 13  # frames 0..12: a confidently, consistently wrong run of matches (perceptual aliasing)
 OFFSET = 150  # ... naming the places 150 frames further down the route

@@ -10,7 +10,7 @@ from typing import Sequence
 import numpy as np
 
 from slam.errors import DatasetError, DatasetNotFoundError, FileFormatError
-from slam.fileio import text_lines  # noqa: F401  (re-exported: the loaders read text through it)
+from slam.fileio import parse_floats, text_lines  # noqa: F401  (re-exported: the loaders read text through them)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 
@@ -65,21 +65,6 @@ def require_file(path: Path, what: str, layout: str, url: str = "") -> Path:
     return path
 
 
-def parse_floats(path: Path, n: int, line: str, count: int | None, what: str, sep: str | None = None,
-                 min_count: int | None = None) -> np.ndarray:
-    """The numbers of one line; exactly ``count`` (or at least ``min_count``), all finite."""
-    parts = [p.strip() for p in line.split(sep)] if sep else line.replace(",", " ").split()
-    if count is not None and len(parts) != count:
-        raise FileFormatError(path, f"{count} values per row ({what}), found {len(parts)}", n, line)
-    if min_count is not None and len(parts) < min_count:
-        raise FileFormatError(path, f"at least {min_count} values per row ({what}), found {len(parts)}", n, line)
-    try:
-        vals = np.array([float(p) for p in parts], dtype=np.float64)
-    except ValueError:
-        raise FileFormatError(path, f"numbers ({what})", n, line) from None
-    if not np.all(np.isfinite(vals)):
-        raise FileFormatError(path, f"finite numbers ({what})", n, line)
-    return vals
 
 
 @dataclass
