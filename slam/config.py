@@ -27,7 +27,7 @@ class OdometryConfig:
 
 @dataclass
 class DescriptorConfig:
-    name: str = "patchnorm"  # patchnorm | onnx:PATH | torchvision:NAME
+    name: str = "patchnorm"  # patchnorm | openseqslam | onnx:PATH | torchvision:NAME
     params: dict[str, Any] = field(default_factory=dict)
     cache: bool = True
 

@@ -18,7 +18,7 @@ def register(app: typer.Typer) -> None:
     @app.command("train")
     def train(
         sequence: str = typer.Option(..., "--sequence", "-s", help="Reference sequence name or LOADER:PATH."),
-        descriptor: Optional[str] = typer.Option(None, "--descriptor", help="patchnorm | onnx:PATH | torchvision:NAME (default: config)."),
+        descriptor: Optional[str] = typer.Option(None, "--descriptor", help="patchnorm | openseqslam | onnx:PATH | torchvision:NAME (default: config)."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Window length in frames (default: config)."),
         epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs (default: config)."),
         positions: Optional[str] = typer.Option(None, "--positions", help="gt | gps:SIGMA | odometry | none (default: config; never gt)."),

@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         query: str = typer.Option(..., "--query", "-q", help="Query sequence."),
         method: str = typer.Option("seqslam", "--method", "-m", help="deepseqslam | seqslam | delta | single."),
         ds: int = typer.Option(10, "--ds", help="Sequence length (frames)."),
-        descriptor: str = typer.Option("patchnorm", "--descriptor", "-d", help="patchnorm | onnx:PATH | torchvision:NAME."),
+        descriptor: str = typer.Option("patchnorm", "--descriptor", "-d", help="patchnorm | openseqslam | onnx:PATH | torchvision:NAME."),
         descriptor_param: List[str] = typer.Option([], "--descriptor-param", help="Descriptor parameter KEY=VALUE (repeatable)."),
         positions: str = typer.Option("none", "--positions", help="gt | gps:SIGMA | odometry | none (used by deepseqslam)."),
         param: List[str] = typer.Option([], "--param", "-p", help="Recognizer parameter KEY=VALUE (repeatable)."),
