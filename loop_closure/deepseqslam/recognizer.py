@@ -27,13 +27,13 @@ import logging
 import math
 import numbers
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
-from loop_closure.matching import TopKMatches, row_blocks
+from loop_closure.matching import TopKMatches
 from loop_closure.deepseqslam.windows import window_shapes
 
 log = logging.getLogger(__name__)
@@ -172,7 +172,6 @@ class DeepSeqSLAM:
         self.mean: np.ndarray | None = None
         self.proj: np.ndarray | None = None
         self.norm = None
-        self.ref_positions: np.ndarray | None = None
         self.ref_shapes: np.ndarray | None = None  # (N, 2 ds) reference window shapes (motion term)
         self.train_result = None
 
@@ -251,16 +250,11 @@ class DeepSeqSLAM:
                 raise ValueError(f"augmented must be (A, {d.shape[0]}, {d.shape[1]}), got {aug.shape}")
             bank = np.concatenate([bank, self._features(aug)], axis=0)
         self.norm = None if p is None else PositionNormalizer(s.position_frame, float(s.position_scale)).fit(p)
-        self.ref_positions = p
         self.ref_shapes = None if not s.motion_sigma_m else window_shapes(p, self.ds)
         mcfg = ModelConfig(bank.shape[2], 0 if p is None else 2, s.hidden, len(d), s.input_dropout)
-        tcfg = TrainConfig(epochs=s.epochs, lr=s.lr, batch_size=s.batch_size, weight_decay=s.weight_decay,
-                           seed=s.seed, device=s.device, label_sigma=s.label_sigma, label_radius=s.label_radius,
-                           feature_noise=s.feature_noise, window_jitter=s.window_jitter,
-                           position_noise_m=s.position_noise_m, position_scale_jitter=s.position_scale_jitter,
-                           forget_bias=s.forget_bias, integrator_init=s.integrator_init,
-                           position_gain=s.position_gain, imprint=s.imprint, imprint_scale=s.imprint_scale,
-                           checkpoint_dir=self.checkpoint_dir, resume=self.resume)
+        # Every TrainConfig field that the settings hold is taken from them (one list of names).
+        shared = {f.name: getattr(s, f.name) for f in fields(TrainConfig) if hasattr(s, f.name)}
+        tcfg = TrainConfig(**shared, checkpoint_dir=self.checkpoint_dir, resume=self.resume)
         self.net, self.train_result = train(bank, p, self.norm, self.ds, mcfg, tcfg)
         self.net.eval()
         log.info("DeepSeqSLAM trained: %d places, %d epochs, train accuracy %.3f, %.1f s", len(d),
@@ -285,8 +279,7 @@ class DeepSeqSLAM:
         standing vehicle."""
         import torch
 
-        from loop_closure.deepseqslam.model import input_projection, window_states
-        from loop_closure.deepseqslam.windows import window_indices
+        from loop_closure.deepseqslam.train import window_state_blocks
 
         self._need_fit()
         d = np.asarray(descriptors, dtype=np.float32)
@@ -294,7 +287,6 @@ class DeepSeqSLAM:
             raise ValueError(f"descriptors must be (M >= 1, {len(self.mean)}), got {d.shape}")
         p = self._check_positions(positions, len(d), "match")
         dev = next(self.net.parameters()).device
-        xp = input_projection(self.net, torch.from_numpy(self._features(d)).to(dev))
         shapes = shapes_sq = None
         if self.settings.motion_sigma_m and use_motion:
             if self.ref_shapes is None:
@@ -302,17 +294,14 @@ class DeepSeqSLAM:
                                    "shapes (fitted or saved without them): refit")
             shapes = torch.from_numpy(self.ref_shapes).to(dev)
             shapes_sq = (shapes * shapes).sum(dim=1)
-        ends = np.arange(len(d)) if ends is None else np.asarray(ends, dtype=np.int64)
-        for a, b in row_blocks(len(ends), self.block_rows):
-            idx = window_indices(len(d), self.ds, ends[a:b])
-            pos = None if p is None else torch.from_numpy(self.norm(p[idx])).to(dev)
-            h = window_states(self.net, xp, torch.from_numpy(idx).to(dev), pos)
+        for a, idx, h in window_state_blocks(self.net, self._features(d), p, self.norm, self.ds, dev,
+                                             self.block_rows, ends):
             motion = None
             if shapes is not None:
                 sq = torch.from_numpy(window_shapes(p, self.ds, idx)).to(dev)
                 motion = motion_logits(sq, shapes, shapes_sq, self.ds, self.settings.motion_sigma_m)
-                clipped = torch.from_numpy(ends[a:b] < self.ds - 1).to(dev)
-                motion[clipped] = 0.0
+                # windows ending before frame ds - 1 are clipped at the start (see the docstring)
+                motion[torch.from_numpy(idx[:, -1] < self.ds - 1).to(dev)] = 0.0
             yield a, h, motion
 
     def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):

@@ -171,7 +171,7 @@ def imprint(net: DeepSeqNet, bank: np.ndarray, positions: np.ndarray | None, nor
     n = bank.shape[1]
     acc = torch.zeros(n, net.cfg.hidden, device=dev)
     for copy in range(bank.shape[0]):
-        for a, h in _window_states(net, bank[copy], positions, norm, ds, dev):
+        for a, _, h in window_state_blocks(net, bank[copy], positions, norm, ds, dev):
             acc[a:a + len(h)] += torch.nn.functional.normalize(h, dim=1)
     w = torch.nn.functional.normalize(acc, dim=1)
     net.head.weight.copy_(w * scale)
@@ -284,22 +284,26 @@ def train_accuracy(net: DeepSeqNet, desc: np.ndarray, positions: np.ndarray | No
     """Exact-place top-1 accuracy on the clean reference windows (B, stride 1)."""
     net.eval()
     hits = 0
-    for a, h in _window_states(net, desc, positions, norm, ds, dev):
+    for a, _, h in window_state_blocks(net, desc, positions, norm, ds, dev):
         pred = net.head(h).argmax(dim=1).cpu().numpy()
         hits += int((pred == np.arange(a, a + len(h))).sum())
     return hits / len(desc)
 
 
 @torch.no_grad()
-def _window_states(net: DeepSeqNet, feats: np.ndarray, positions: np.ndarray | None,
-                   norm: PositionNormalizer | None, ds: int, dev: torch.device, block: int = 1024):
-    """Yield (start, last hidden states (B, H)) of the windows ending at every frame of feats (N, D)."""
+def window_state_blocks(net: DeepSeqNet, feats: np.ndarray, positions: np.ndarray | None,
+                        norm: PositionNormalizer | None, ds: int, dev: torch.device, block: int = 1024,
+                        ends: np.ndarray | None = None):
+    """Yield (start, idx (B, ds) window frame indices, last hidden states (B, H)) of the windows
+    ending at every frame of feats (N, D), or at the frames ``ends``, in blocks of ``block``
+    windows (``model.window_states``; positions (N, 2) metres, turned into features by ``norm``)."""
     from loop_closure.deepseqslam.model import input_projection, window_states
     from loop_closure.deepseqslam.windows import window_indices
 
     n = len(feats)
+    ends = np.arange(n) if ends is None else np.asarray(ends, dtype=np.int64)
     xp = input_projection(net, torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32)).to(dev))
-    for a in range(0, n, block):
-        idx = window_indices(n, ds, np.arange(a, min(n, a + block)))
+    for a in range(0, len(ends), block):
+        idx = window_indices(n, ds, ends[a:a + block])
         pos = None if positions is None or norm is None else torch.from_numpy(norm(positions[idx])).to(dev)
-        yield a, window_states(net, xp, torch.from_numpy(idx).to(dev), pos)
+        yield a, idx, window_states(net, xp, torch.from_numpy(idx).to(dev), pos)
