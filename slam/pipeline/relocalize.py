@@ -17,12 +17,14 @@ import numpy as np
 
 @dataclass(frozen=True)
 class AnchorFit:
-    """T_map_session (4, 4) and the rms residual (m) of the fit over ``n`` matches."""
+    """T_map_session (4, 4) and the rms residual (m) of the fit over ``n`` matches; residuals_m
+    (n,): each match's in-plane residual (m)."""
 
     T_map_session: np.ndarray
     rms_m: float
     n: int
     span_m: float
+    residuals_m: np.ndarray
 
 
 def plane_rotation(R2: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
@@ -65,8 +67,8 @@ def fit_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tuple[int, 
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
     pred = (T[:3, :3] @ local_poses[:, :3, 3].T).T + T[:3, 3]
-    rms = float(np.sqrt(np.mean(np.sum((pred[:, [a, b]] - q[:, [a, b]]) ** 2, axis=1))))
-    return AnchorFit(T, rms, W, span)
+    res = np.linalg.norm(pred[:, [a, b]] - q[:, [a, b]], axis=1)
+    return AnchorFit(T, float(np.sqrt(np.mean(res ** 2))), W, span, res)
 
 
 def consistent_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tuple[int, int], window: int,
@@ -77,13 +79,9 @@ def consistent_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tupl
     until the rms residual is at most ``rms_m``; consistent when at least ``window`` matches remain
     and they span ``min_span_m`` (a standing vehicle's matches say nothing about its heading)."""
     keep = list(range(len(local_poses)))
-    a, b = axes
     while len(keep) >= window:
         fit = fit_anchor(local_poses[keep], ref_poses[keep], axes)
         if fit.rms_m <= rms_m:
             return fit if (window == 1 or fit.span_m >= min_span_m) else None
-        T = fit.T_map_session
-        pred = (T[:3, :3] @ local_poses[keep, :3, 3].T).T + T[:3, 3]
-        res = np.linalg.norm(pred[:, [a, b]] - ref_poses[keep][:, [a, b], 3], axis=1)
-        keep.pop(int(np.argmax(res)))
+        keep.pop(int(np.argmax(fit.residuals_m)))
     return None
