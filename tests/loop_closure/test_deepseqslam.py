@@ -165,3 +165,29 @@ def test_fast_window_inference_equals_torch_lstm(positions):
     top = m.match_topk(desc, xy if positions else None, k=1)
     np.testing.assert_allclose(top.confidence, prob.max(dim=1).values.numpy(), rtol=1e-4)
 
+
+def test_streamed_head_softmax_equals_full_softmax():
+    """head_topk's chunked online softmax: any chunk size, a bias and extra logits give
+    torch.softmax's top-k over the whole row."""
+    from loop_closure.deepseqslam.model import DeepSeqNet, ModelConfig, head_topk
+
+    torch.manual_seed(0)
+    net = DeepSeqNet(ModelConfig(descriptor_dim=8, position_dim=0, hidden=16, places=300)).eval()
+    with torch.no_grad():
+        net.head.weight.mul_(20.0)  # peaked rows: the running max moves between chunks
+    h = torch.randn(9, 16)
+    extra = torch.randn(9, 300) * 3.0
+    for bias in (False, True):
+        with torch.no_grad():
+            net.head.bias.copy_(torch.randn(300) if bias else torch.zeros(300))
+            prob = torch.softmax(net.head(h) + extra, dim=1)
+        ref_p, ref_i = prob.topk(4, dim=1)
+        for chunk in (1, 5, 128, 300, 4096):
+            i, p = head_topk(net, h, 4, extra, chunk=chunk)
+            np.testing.assert_array_equal(i.numpy(), ref_i.numpy())
+            np.testing.assert_allclose(p.numpy(), ref_p.numpy(), rtol=1e-5, atol=1e-7)
+        for chunk in (5, 128, 4096):  # k = 1 takes the grouped argmax on 128-wide chunks
+            i, p = head_topk(net, h, 1, extra, chunk=chunk)
+            np.testing.assert_array_equal(i[:, 0].numpy(), ref_i[:, 0].numpy())
+            np.testing.assert_allclose(p[:, 0].numpy(), ref_p[:, 0].numpy(), rtol=1e-5)
+
