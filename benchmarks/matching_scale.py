@@ -13,7 +13,8 @@ with the top-1 taken per block. SeqSLAM is timed with ``metric=euclidean`` (one 
 block; on patch-normalised descriptors it ranks like OpenSeqSLAM's mean absolute difference,
 which costs ~6x more here); pass ``--seqslam-metric sad --pca 0`` to time that instead. The
 baselines project the descriptors onto 512 principal axes of the reference (``--pca``, the
-same size DeepSeqSLAM whitens its input to; the PCA is fitted in ``fit``, not timed as matching).
+PCA is fitted in ``fit``, not timed as matching; DeepSeqSLAM whitens its own input, to 64 dims at
+ds=10 with its default ``whiten="auto"``).
 
     python benchmarks/matching_scale.py --json                 # the full run (heavy: minutes)
     python benchmarks/matching_scale.py --json --frames 4000   # a quick one
@@ -146,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--block-rows", type=int, default=512)
     ap.add_argument("--pca", type=int, default=512,
-                    help="baselines project descriptors onto this many principal axes (0: off); DeepSeqSLAM whitens to 512 itself")
+                    help="baselines project descriptors onto this many principal axes (0: off); DeepSeqSLAM whitens its own input")
     ap.add_argument("--seqslam-metric", default="euclidean", choices=("euclidean", "sad", "cosine"))
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     ap.add_argument("--child", help=argparse.SUPPRESS)
