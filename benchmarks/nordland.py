@@ -10,7 +10,11 @@ tunnels. A match is correct within +-(ds + 10) frames (the paper's tolerance). B
 evaluated (tunnels and station stops included, as in the paper); ``--tunnels exclude`` also drops
 the dark (tunnel) query frames from the evaluation. Positions: ``gt`` is the per-frame GPS track
 (one frame is ~240 m of track, so it names the place by itself), ``gps:SIGMA`` adds noise,
-``odometry`` is simulated drifting wheel odometry used only relative to each window, ``none``.
+``odometry`` is simulated drifting wheel odometry used only relative to each window,
+``odometry:map`` the same odometry plus the map frame once relocalized: the method's score rows go
+through ``loop_closure.route_filter`` (an HMM along the reference route driven by the odometry's
+step distances), for the baselines too; ``none``. The filter integrates every earlier frame, so an
+``odometry:map`` row measures recognizer + tracking, not a ds-frame sequence alone.
 """
 
 from __future__ import annotations
@@ -81,6 +85,9 @@ def run(args) -> list[dict]:
         grey = np.array([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).mean() for p in qry.files[:n]])
         keep = grey >= DARK
         tunnels = f"excluded from evaluation ({int((~keep).sum())} dark query frames)"
+    from slam.positions import dataset_xy
+
+    ref_xy = dataset_xy(ref)  # the map's positions of the reference frames (the route filter's route)
     f = args.odometry_noise
     noise = OdometryNoise(*(f * v for v in astuple(OdometryNoise())))
     rows = []
@@ -92,7 +99,9 @@ def run(args) -> list[dict]:
         aug = None
         for ds in args.ds:
             for method in args.methods:
-                modes = args.positions if method == "deepseqslam" else ["none"]
+                # baselines use no positions, but odometry:map runs them through the same route filter
+                modes = args.positions if method == "deepseqslam" else \
+                    ["none"] + [m for m in args.positions if m == "odometry:map"]
                 for mode in modes:
                     pr = make_positions(mode, ref, seed=1, odometry_noise=noise)
                     pq = make_positions(mode, qry, seed=2, odometry_noise=noise)  # another traversal: other noise
@@ -109,10 +118,16 @@ def run(args) -> list[dict]:
                             aug = reference_augmentation(ref, spec, None, n, copies, args.seed)
                         fit_kw = {"augmented": aug if copies > 0 else None}
                     t = time.perf_counter()
-                    rec.fit(dr, None if pr.positions is None else pr.positions[:n], **fit_kw)
+                    rpos = None if pr.positions is None or method != "deepseqslam" else pr.positions[:n]
+                    rec.fit(dr, rpos, **fit_kw)
                     train_s = time.perf_counter() - t
                     t = time.perf_counter()
-                    top = rec.match_topk(dq, None if pq.positions is None else pq.positions[:n], k=10)
+                    qpos = None if pq.positions is None else pq.positions[:n]
+                    route_s = None
+                    if pq.route:
+                        top, route_s = route_filtered(rec, dq, qpos if method == "deepseqslam" else None, ref_xy[:n], qpos)
+                    else:
+                        top = rec.match_topk(dq, qpos if method == "deepseqslam" else None, k=10)
                     match_s = time.perf_counter() - t
                     row = {"method": method, "ds": ds, "descriptor": kind, "positions": pr.label,
                            **evaluate(top, ds, keep), "train_seconds": round(train_s, 1),
@@ -126,11 +141,14 @@ def run(args) -> list[dict]:
                                          "integrator_init": st.integrator_init, "position_frame": pr.frame,
                                          "position_scale": st.position_scale, "position_gain": st.position_gain}
                     if method == "deepseqslam" and pr.frame == "relative":
-                        row["odometry_noise_factor"] = args.odometry_noise
                         row["motion_sigma_m"] = rec.settings.motion_sigma_m
+                    if pr.frame == "relative":
+                        row["odometry_noise_factor"] = args.odometry_noise
+                    if route_s is not None:
+                        row["route_filter_seconds"] = round(route_s, 2)
                     rows.append(row)
                     print(json.dumps(row) if args.json else _line(row), flush=True)
-                    if method == "deepseqslam" and pr.frame == "relative" and rec.settings.motion_sigma_m:
+                    if method == "deepseqslam" and pr.frame == "relative" and not pr.route and rec.settings.motion_sigma_m:
                         # What the odometry's window shape does alone (no image): the baseline
                         # that shows what vision adds to the fused row above.
                         shape = odometry_only(pr.positions[:n], pq.positions[:n], ds, rec.settings.motion_sigma_m)
@@ -140,6 +158,18 @@ def run(args) -> list[dict]:
                         rows.append(orow)
                         print(json.dumps(orow) if args.json else _line(orow), flush=True)
     return rows
+
+
+def route_filtered(rec, dq: np.ndarray, qpos: np.ndarray | None, ref_xy: np.ndarray, odometry: np.ndarray):
+    """``odometry:map``: the recognizer's score rows through ``loop_closure.route_filter`` with the
+    query odometry's step distances -> (TopKMatches, seconds spent in the filter itself)."""
+    from loop_closure.route_filter import RouteFilter, score_blocks, step_distances
+
+    rf = RouteFilter(ref_xy)
+    blocks = list(score_blocks(rec, dq, qpos))  # qpos: the recognizer's own position input (None for baselines)
+    t = time.perf_counter()
+    top = rf.run(blocks, step_distances(odometry), k=10)
+    return top, time.perf_counter() - t
 
 
 def odometry_only(ref_xy: np.ndarray, qry_xy: np.ndarray, ds: int, sigma):
@@ -169,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ds", default="2,10", type=lambda s: [int(v) for v in s.split(",")])
     ap.add_argument("--descriptors", default=f"patchnorm,{ONNX}", type=lambda s: s.split(","),
                     help="descriptor specs, comma-separated (default patchnorm and the MobileNet ONNX model)")
-    ap.add_argument("--positions", default="gt,gps:20,odometry,none", type=lambda s: s.split(","),
+    ap.add_argument("--positions", default="gt,gps:20,odometry,odometry:map,none", type=lambda s: s.split(","),
                     help="DeepSeqSLAM position modes")
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
     ap.add_argument("--epochs", type=int, default=None, help="DeepSeqSLAM cross-entropy epochs after the imprinted start (default 0 in every position mode)")

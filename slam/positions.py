@@ -1,4 +1,5 @@
-"""Position input modes for place recognizers: ``gt``, ``gps:SIGMA``, ``odometry``, ``none``.
+"""Position input modes for place recognizers: ``gt``, ``gps:SIGMA``, ``odometry``, ``odometry:map``,
+``none``.
 
 - ``gt``: the query's own ground-truth / GPS positions (the DeepSeqSLAM paper's setting). On
   Nordland one frame is ~240 m of track, so this names the place by itself: never a default.
@@ -8,6 +9,10 @@
   in an arbitrary odometry frame. Recognizers use it only relative to each window (frame
   ``relative``): step lengths and curvature, never absolute position. In the SLAM pipeline pass
   the frontend's map-frame estimate as ``odometry_xy`` instead of simulating it.
+- ``odometry:map``: the same odometry, plus the map frame once relocalized: a route filter
+  (``loop_closure.route_filter``) carries the query along the reference route by the odometry's
+  distances between recognizer matches. Evaluation (``slam vpr``, the benchmarks) only: the
+  SLAM pipeline's backend is its own map-frame tracker.
 - ``none``: no position input.
 
 Normalisation is the recognizer's job (``loop_closure.deepseqslam.windows``): absolute positions are
@@ -50,17 +55,20 @@ class PositionInput:
     positions: np.ndarray | None
     frame: str | None
     sigma: float = 0.0
+    route: bool = False  # odometry:map: also filter along the reference route (loop_closure.route_filter)
 
     @property
     def label(self) -> str:
-        return f"gps:{self.sigma:g}" if self.mode == "gps" else self.mode
+        if self.mode == "gps":
+            return f"gps:{self.sigma:g}"
+        return "odometry:map" if self.route else self.mode
 
 
 def parse_mode(mode: str) -> tuple[str, float]:
     """``gps:20`` -> ("gps", 20.0); ``gt`` -> ("gt", 0.0). Bad modes are ConfigErrors."""
     name, _, arg = str(mode).partition(":")
     if name not in MODES:
-        raise ConfigError(f"positions: unknown mode {mode!r}; use gt, gps:SIGMA, odometry or none")
+        raise ConfigError(f"positions: unknown mode {mode!r}; use gt, gps:SIGMA, odometry, odometry:map or none")
     if name == "gps":
         try:
             sigma = float(arg)
@@ -69,9 +77,18 @@ def parse_mode(mode: str) -> tuple[str, float]:
         if sigma < 0:
             raise ConfigError(f"positions: {mode!r}: SIGMA must be >= 0")
         return name, sigma
+    if name == "odometry" and arg == "map":
+        return name, 0.0
     if arg:
-        raise ConfigError(f"positions: mode {name!r} takes no argument (got {mode!r})")
+        hint = " (odometry takes only ':map')" if name == "odometry" else ""
+        raise ConfigError(f"positions: mode {name!r} takes no argument (got {mode!r}){hint}")
     return name, 0.0
+
+
+def uses_route(mode: str) -> bool:
+    """True for ``odometry:map`` (odometry + the route filter in the map frame)."""
+    name, _ = parse_mode(mode)
+    return name == "odometry" and str(mode).partition(":")[2] == "map"
 
 
 def dataset_xy(dataset: Dataset) -> np.ndarray:
@@ -118,10 +135,12 @@ def make_positions(mode: str, dataset: Dataset | None = None, *, xy: np.ndarray 
     odometry_xy: (N, 2) an odometry estimate to use as is (e.g. the pipeline's) in ``odometry``.
     """
     name, sigma = parse_mode(mode)
+    route = uses_route(mode)
     if name == "none":
         return PositionInput("none", None, None)
     if name == "odometry" and odometry_xy is not None:
-        return PositionInput("odometry", np.asarray(odometry_xy, dtype=np.float64).reshape(-1, 2), "relative")
+        return PositionInput("odometry", np.asarray(odometry_xy, dtype=np.float64).reshape(-1, 2), "relative",
+                             route=route)
     if xy is None:
         if dataset is None:
             raise ValueError(f"make_positions({mode!r}): give a dataset or xy")
@@ -132,4 +151,4 @@ def make_positions(mode: str, dataset: Dataset | None = None, *, xy: np.ndarray 
     if name == "gps":
         rng = np.random.default_rng(seed)
         return PositionInput("gps", xy + rng.normal(0, sigma, xy.shape), "absolute", sigma)
-    return PositionInput("odometry", simulate_odometry(xy, odometry_noise, seed), "relative")
+    return PositionInput("odometry", simulate_odometry(xy, odometry_noise, seed), "relative", route=route)

@@ -181,6 +181,23 @@ def _positions(mode: str, dataset, n: int, seed: int):
     return p if p.positions is None else type(p)(p.mode, p.positions[:n], p.frame, p.sigma)
 
 
+def _route_filtered(rec, ref, n_ref: int, d_q: np.ndarray, q_odometry: np.ndarray, opts: "VprOptions"):
+    """``odometry:map``: the recognizer's score rows through the route filter along the reference
+    route (the map's positions of the reference frames) -> (TopKMatches, its metrics entry)."""
+    from loop_closure.route_filter import RouteFilter, RouteFilterConfig, score_blocks, step_distances
+    from slam.positions import dataset_xy
+
+    try:
+        route_xy = dataset_xy(ref)[:n_ref]
+    except DatasetError as exc:
+        raise DatasetError(f"--positions odometry:map needs the reference's map positions (gt poses or GPS): {exc}") from None
+    cfg = RouteFilterConfig()
+    rf = RouteFilter(route_xy, cfg)
+    return rf.run(score_blocks(rec, d_q, q_odometry), step_distances(q_odometry), k=opts.k), {
+        **asdict(cfg), "route_length_m": round(float(rf.s[-1]), 1),
+        "input": "query odometry step distances along the reference route; reference map positions"}
+
+
 def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None = None) -> VprResult:
     """Run one place-recognition experiment; see the module docstring. progress(stage, done, total)."""
     from slam.datasets.registry import open_sequence
@@ -224,7 +241,11 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     rec.fit(d_ref, p_ref.positions, **fit_kw)
     train_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    top = rec.match_topk(d_q, p_q.positions, k=opts.k)
+    route = None
+    if p_q.route:
+        top, route = _route_filtered(rec, ref, n_ref, d_q, p_q.positions, opts)
+    else:
+        top = rec.match_topk(d_q, p_q.positions, k=opts.k)
     match_s = time.perf_counter() - t0
     if opts.max_distance_m is not None:
         if rxy is None or qxy is None:
@@ -243,6 +264,8 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
         "auc_convention": "recall = correct accepted / all queries",
         "average_precision_convention": "sklearn average_precision_score over top-1 matches",
     }
+    if route is not None:
+        metrics["route_filter"] = route
     out = Path(opts.output) if opts.output else Path("results") / _slug(opts.query) / (
         f"vpr-{opts.method}-ds{ds}-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)

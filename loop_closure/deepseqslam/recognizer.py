@@ -304,14 +304,21 @@ class DeepSeqSLAM:
                 motion[torch.from_numpy(idx[:, -1] < self.ds - 1).to(dev)] = 0.0
             yield a, h, motion
 
-    def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None):
-        """Yield (row_start, probabilities (B, N) float32) over the query traversal."""
+    def _blocks(self, descriptors: np.ndarray, positions: np.ndarray | None, log: bool = False):
+        """Yield (row_start, probabilities (B, N) float32) over the query traversal (their logs
+        with ``log``, which do not underflow)."""
         import torch
 
+        f = torch.log_softmax if log else torch.softmax
         with torch.no_grad():
             for a, h, motion in self._states(descriptors, positions):
                 logits = self.net.head(h)
-                yield a, torch.softmax(logits if motion is None else logits + motion, dim=1).cpu().numpy()
+                yield a, f(logits if motion is None else logits + motion, dim=1).cpu().numpy()
+
+    def log_prob_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
+        """Yield (row_start, log-probabilities (B, N) float32) of the windows ending at each query
+        frame, ``block_rows`` rows at a time (what ``loop_closure.route_filter`` consumes)."""
+        return self._blocks(descriptors, positions, log=True)
 
     def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
         """Scores (M, N) float32: softmax probabilities of the window ending at each query frame

@@ -34,7 +34,7 @@ def register(app: typer.Typer) -> None:
         ds: int = typer.Option(10, "--ds", help="Sequence length (frames)."),
         descriptor: str = typer.Option("patchnorm", "--descriptor", "-d", help="patchnorm | openseqslam | onnx:PATH | torchvision:NAME."),
         descriptor_param: List[str] = typer.Option([], "--descriptor-param", help="Descriptor parameter KEY=VALUE (repeatable)."),
-        positions: str = typer.Option("none", "--positions", help="gt | gps:SIGMA | odometry | none (used by deepseqslam)."),
+        positions: str = typer.Option("none", "--positions", help="gt | gps:SIGMA | odometry | odometry:map | none (gt/gps/odometry feed deepseqslam; odometry:map also runs any method through the route filter along the reference route)."),
         param: List[str] = typer.Option([], "--param", "-p", help="Recognizer parameter KEY=VALUE (repeatable)."),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Output folder (default: results/<query>/vpr-...)."),
         data_root: Optional[Path] = DataRootOption,

@@ -28,9 +28,13 @@ INFO_FILE = "place_model.json"
 
 def position_frame(mode: str) -> str | None:
     """How a recognizer uses the positions of ``place_recognition.positions``."""
-    from slam.positions import parse_mode
+    from slam.errors import ConfigError
+    from slam.positions import parse_mode, uses_route
 
     name, _ = parse_mode(mode)
+    if uses_route(mode):
+        raise ConfigError(f"place_recognition.positions = {mode!r}: odometry:map is an evaluation mode of slam vpr "
+                          "and the benchmarks; slam run tracks in the map frame with its own backend: use odometry")
     return {"gt": "absolute", "gps": "absolute", "odometry": "relative", "none": None}[name]
 
 
