@@ -1,30 +1,32 @@
 """Route filter: place recognition with odometry in the map frame once relocalized.
 
-A discrete Bayes filter (an HMM) over the places of the reference traversal. Its state is the
-reference frame the query is at and its direction of travel along the reference route; between
-two query frames the belief moves along the route by the distance the query's odometry reports
-(never an absolute position), and each query frame's recognizer scores are its likelihood. The
-posterior of the top place is the match confidence. Before the first confident match the belief
-is flat (the system is lost); once relocalized, the odometry carries the position along the map
-between matches, the "odometry in the map frame" input of DeepSeqSLAM's issue text. Any
-recognizer's score rows work (DeepSeqSLAM's log-probabilities, SeqSLAM's, Delta's, single-frame).
+A discrete Bayes filter (an HMM) along the reference traversal. Its state is the query's arc
+length along the reference route (a regular grid, finer than the frames) and its direction of
+travel; between two query frames the belief moves along the route by the distance the query's
+odometry reports (never an absolute position), and each query frame's recognizer scores over the
+reference places are its likelihood. The posterior of the top place is the match confidence.
+Before the first confident match the belief is flat (the system is lost); once relocalized, the
+odometry carries the position along the map between matches: the "odometry in the map frame"
+input of the DeepSeqSLAM issue. Any recognizer's score rows work (DeepSeqSLAM's
+log-probabilities, SeqSLAM's, Delta's, single-frame).
 
 1. Route: the reference positions (N, 2) metres give each place its arc length s (cumulative
-   distance). Station stops (many frames at one s) are fine: mass spreads over them.
-2. Predict: a place at s moves to s +- d (the direction layer's sign) with a distance error of
-   sigma = hypot(distance_sigma_rel * d, distance_sigma_m); the kernel is the mean of three boxes of
-   half-width sigma, 2 sigma and 3 sigma (a Gaussian-like bump with heavier tails), each normalised
-   per source place, so mass that would leave the route ends is spread uniformly. Then
-   ``turn`` of each direction layer's mass switches direction and ``kidnap`` of all mass restarts
-   uniformly (recovers from a wrong lock).
+   distance); the grid has cells of ``resolution_m`` (default 1/8 of the median spacing of the
+   places). Each cell looks like its nearest place; a cell holding several places (a station
+   stop) looks like their mean, and reports the best-scoring of them.
+2. Predict: every cell moves by +d (forward layer) or -d (reverse layer), split linearly between
+   the two nearest cells, then a Gaussian blur of sigma = hypot(distance_sigma_rel * d,
+   distance_sigma_m); mass pushed past the route's ends restarts uniformly. Then ``turn`` of each
+   layer's mass switches direction and ``kidnap`` of all mass restarts uniformly (recovers from a
+   wrong lock).
 3. Update: likelihood = trust * softmax(z / temperature) + (1 - trust) / N, with z the row's
-   scores z-scored over the finite entries (one rule for every method's score scale; the
-   softmax of the raw DeepSeqSLAM probabilities is far too confident across seasons).
+   scores robustly z-scored (median, MAD) over the finite entries (one rule for every method's score scale; the raw
+   DeepSeqSLAM probabilities are far too confident across seasons).
 
-Why by hand: filterpy's discrete Bayes filter convolves a fixed kernel on a regular grid; here the
-grid is the reference's own frames, irregular in arc length with stops, and each step's kernel
-depends on the odometry distance. The box kernels make a predict O(N log N) (cumulative sums and
-``searchsorted``): ~1 ms for 3576 places.
+Why a grid, not the frames as states: snapping the belief to the nearest frame every step throws
+away where between two frames the query is, and a route with regular appearance aliasing then
+never separates its copies (tested). Why by hand: filterpy's discrete Bayes filter convolves a
+fixed kernel, but here each step's shift and blur depend on the odometry distance.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ class RouteFilterConfig:
     turn: probability per frame of reversing direction along the route (0: forward only)."""
 
     distance_sigma_rel: float = 0.05
-    distance_sigma_m: float = 20.0
+    distance_sigma_m: float = 5.0
     kidnap: float = 1e-3
     trust: float = 0.5
     temperature: float = 1.0
@@ -82,14 +84,19 @@ def step_distances(positions: np.ndarray) -> np.ndarray:
 
 
 def zscore_likelihood(scores: np.ndarray, temperature: float = 1.0) -> np.ndarray:
-    """(N,) scores, higher better (non-finite = impossible) -> (N,) float64 softmax of the z-scores
-    / temperature; a row with no spread (or no finite entry) gives the uniform distribution."""
+    """(N,) scores, higher better (non-finite = impossible) -> (N,) float64 softmax of the robust
+    z-scores / temperature; a row with no spread (or no finite entry) gives the uniform distribution."""
     s = np.asarray(scores, dtype=np.float64)
     ok = np.isfinite(s)
     if ok.sum() < 2:
         return np.full(len(s), 1.0 / len(s))
-    mu, sd = s[ok].mean(), s[ok].std()
-    if sd <= 0:
+    # robust centre and scale (median, MAD): a method's sentinel scores (e.g. SeqSLAM's float32
+    # minimum where no trajectory fits) must not set the scale
+    mu = np.median(s[ok])
+    sd = 1.4826 * np.median(np.abs(s[ok] - mu))
+    if not sd > 0:
+        sd = s[ok].std()
+    if not sd > 0:
         return np.full(len(s), 1.0 / len(s))
     z = np.where(ok, (s - mu) / (sd * temperature), -np.inf)
     e = np.exp(z - z[ok].max())
@@ -97,35 +104,53 @@ def zscore_likelihood(scores: np.ndarray, temperature: float = 1.0) -> np.ndarra
 
 
 class RouteFilter:
-    """The filter over the N places of a reference route (see the module docstring).
+    """The filter along a reference route (see the module docstring).
 
-    ref_positions: (N, 2) metres, the map's positions of the reference frames."""
+    ref_positions: (N, 2) metres, the map's positions of the reference frames; resolution_m: grid
+    cell (None: 1/8 of the median distance between consecutive moving frames)."""
 
-    def __init__(self, ref_positions: np.ndarray, config: RouteFilterConfig = RouteFilterConfig()) -> None:
+    def __init__(self, ref_positions: np.ndarray, config: RouteFilterConfig = RouteFilterConfig(),
+                 resolution_m: float | None = None) -> None:
         self.s = route_arclength(ref_positions)
         self.cfg = config
         self.n = len(self.s)
+        gaps = np.diff(self.s)
+        moving = gaps[gaps > 1e-6]
+        if resolution_m is None:
+            resolution_m = float(np.median(moving)) / 8.0 if len(moving) else 1.0
+        if not resolution_m > 0:
+            raise ValueError(f"resolution_m must be > 0, got {resolution_m!r}")
+        self.res = float(resolution_m)
+        self.cells = int(np.floor(self.s[-1] / self.res)) + 1
+        centre = (np.arange(self.cells) + 0.5) * self.res
+        right = np.clip(np.searchsorted(self.s, centre), 1, self.n - 1)
+        self._nearest = np.where(centre - self.s[right - 1] <= self.s[right] - centre, right - 1, right)
+        # places sharing a cell (stops, dense stretches): the cell takes the best of them
+        self._cell_of = np.minimum((self.s / self.res).astype(np.int64), self.cells - 1)
+        self._shared = np.bincount(self._cell_of, minlength=self.cells)[self._cell_of] > 1
         self.reset()
 
     def reset(self) -> None:
-        """Lost: a flat belief over places and both directions."""
+        """Lost: a flat belief over the route and both directions."""
         layers = 2 if self.cfg.turn > 0 else 1
-        self.belief = np.full((layers, self.n), 1.0 / (layers * self.n))
+        self.belief = np.full((layers, self.cells), 1.0 / (layers * self.cells))
 
-    def _shift(self, b: np.ndarray, shift: float, sigma: float) -> np.ndarray:
-        """Mass of b (N,) moved by ``shift`` metres along the route with the box-mixture kernel."""
-        s, out = self.s, np.zeros_like(b)
-        for k in (1.0, 2.0, 3.0):
-            w = k * sigma
-            # per source: how many places lie within its target interval
-            z = np.searchsorted(s, s + shift + w, "right") - np.searchsorted(s, s + shift - w, "left")
-            src = np.where(z > 0, b / np.maximum(z, 1), 0.0)
-            off_route = b[z == 0].sum()  # targets past either end of the route: spread uniformly
-            c = np.concatenate([[0.0], np.cumsum(src)])
-            # target r collects the sources r' with s_r' in [s_r - shift - w, s_r - shift + w]
-            out += c[np.searchsorted(s, s - shift + w, "right")] - c[np.searchsorted(s, s - shift - w, "left")]
-            out += off_route / self.n
-        return out / 3.0
+    def _shift(self, b: np.ndarray, cells: float, blur: np.ndarray) -> np.ndarray:
+        """b (C,) moved by ``cells`` (fractional, split linearly) and blurred by the kernel ``blur``;
+        mass leaving the route is spread uniformly."""
+        c = self.cells
+        i = int(np.floor(cells))
+        frac = cells - i
+        out = np.zeros(c)
+        for off, w in ((i, 1.0 - frac), (i + 1, frac)):
+            if w <= 0 or abs(off) >= c:
+                continue
+            if off >= 0:
+                out[off:] += w * b[:c - off]
+            else:
+                out[:c + off] += w * b[-off:]
+        out = np.convolve(out, blur, mode="same") if len(blur) > 1 else out
+        return out + (b.sum() - out.sum()) / c
 
     def predict(self, distance: float) -> None:
         """Move the belief by an odometry step of ``distance`` metres (>= 0)."""
@@ -133,21 +158,39 @@ class RouteFilter:
         if not np.isfinite(d) or d < 0:
             raise ValueError(f"odometry step distance must be finite and >= 0, got {distance!r}")
         cfg = self.cfg
-        sigma = float(np.hypot(cfg.distance_sigma_rel * d, cfg.distance_sigma_m))
-        b = np.stack([self._shift(layer, sign * d, sigma) for layer, sign in zip(self.belief, (1.0, -1.0))])
+        sigma = float(np.hypot(cfg.distance_sigma_rel * d, cfg.distance_sigma_m)) / self.res
+        half = int(np.ceil(4.0 * sigma))
+        x = np.arange(-half, half + 1)
+        blur = np.exp(-0.5 * (x / sigma) ** 2)
+        blur /= blur.sum()
+        b = np.stack([self._shift(layer, sign * d / self.res, blur) for layer, sign in zip(self.belief, (1.0, -1.0))])
         if len(b) == 2:
             b = (1.0 - cfg.turn) * b + cfg.turn * b[::-1]
         self.belief = (1.0 - cfg.kidnap) * b + cfg.kidnap / b.size
 
     def update(self, scores: np.ndarray) -> np.ndarray:
-        """Weigh the belief by one query frame's scores (N,) -> the place posterior (N,)."""
+        """Weigh the belief by one query frame's scores (N,) -> the posterior of each place (N,):
+        a cell's mass goes to the place it looks like."""
         if len(scores) != self.n:
             raise ValueError(f"scores must have one entry per reference place ({self.n}), got {len(scores)}")
         cfg = self.cfg
         like = cfg.trust * zscore_likelihood(scores, cfg.temperature) + (1.0 - cfg.trust) / self.n
-        b = self.belief * like
+        rep = self._nearest.copy()
+        cell_like = like[rep]
+        if self._shared.any():
+            # a shared cell looks like the mean of its places (each is equally likely the one the
+            # query is at; their max would make stops attract the belief) and reports its best one
+            idx = np.flatnonzero(self._shared)
+            cells = self._cell_of[idx]
+            cell_like[cells] = 0.0
+            np.add.at(cell_like, cells, like[idx])
+            cell_like[cells] /= np.bincount(cells, minlength=self.cells)[cells]
+            order = idx[np.lexsort((-like[idx], cells))]
+            first = np.unique(self._cell_of[order], return_index=True)[1]
+            rep[self._cell_of[order[first]]] = order[first]
+        b = self.belief * cell_like
         self.belief = b / b.sum()
-        return self.belief.sum(axis=0)
+        return np.bincount(rep, weights=self.belief.sum(axis=0), minlength=self.n)
 
     def run(self, score_blocks: Iterable[tuple[int, np.ndarray]] | np.ndarray, distances: np.ndarray,
             k: int = 10) -> TopKMatches:
