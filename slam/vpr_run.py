@@ -18,7 +18,7 @@ import io
 import logging
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable
@@ -178,7 +178,7 @@ def _positions(mode: str, dataset, n: int, seed: int):
     from slam.positions import make_positions
 
     p = make_positions(mode, dataset, seed=seed)
-    return p if p.positions is None else type(p)(p.mode, p.positions[:n], p.frame, p.sigma)
+    return p if p.positions is None else replace(p, positions=p.positions[:n])
 
 
 def _route_filtered(rec, ref, n_ref: int, d_q: np.ndarray, q_odometry: np.ndarray, opts: "VprOptions"):

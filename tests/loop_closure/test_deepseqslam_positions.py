@@ -27,9 +27,28 @@ def test_parse_mode():
     assert parse_mode("gt") == ("gt", 0.0)
     assert parse_mode("gps:20") == ("gps", 20.0)
     assert parse_mode("none") == ("none", 0.0)
-    for bad in ("gps", "gps:x", "gps:-1", "lidar", "odometry:3"):
+    for bad in ("gps", "gps:x", "gps:-1", "lidar", "odometry:3", "none:map"):
         with pytest.raises(ConfigError):
             parse_mode(bad)
+
+
+def test_odometry_map_mode_is_odometry_plus_the_route_filter():
+    from slam.errors import ConfigError as CE
+    from slam.pipeline.placemodel import position_frame
+    from slam.positions import uses_route
+
+    assert parse_mode("odometry:map") == ("odometry", 0.0)
+    assert uses_route("odometry:map") and not uses_route("odometry") and not uses_route("gps:5")
+    xy = _track(300)
+    plain, route = make_positions("odometry", xy=xy, seed=3), make_positions("odometry:map", xy=xy, seed=3)
+    np.testing.assert_array_equal(plain.positions, route.positions)  # the same simulated odometry
+    assert route.route and not plain.route and route.frame == "relative"
+    assert route.label == "odometry:map" and plain.label == "odometry"
+    assert make_positions("odometry:map", odometry_xy=xy).route
+    # slam run tracks in the map frame with its own backend: the mode is refused there, by name
+    with pytest.raises(CE, match="odometry:map"):
+        position_frame("odometry:map")
+    assert position_frame("odometry") == "relative"
 
 
 def test_gps_noise_has_the_requested_std_and_is_seeded():

@@ -98,3 +98,16 @@ def test_slam_vpr_cli_accepts_the_openseqslam_descriptor(tmp_path):
     cached = {p.parent.name: np.load(p) for p in (tmp_path / "cache").rglob("descriptors.npy")}
     assert len(cached) == 2 and all(name.startswith("openseqslam-") for name in cached)
     assert any(np.array_equal(x, openseqslam_patchnorm(rgb)) for x in cached.values())
+
+
+def test_vpr_odometry_map_runs_any_method_through_the_route_filter(tmp_path):
+    """--positions odometry:map: single-frame scores + the query's simulated odometry along the
+    reference route; the filter's matches beat the frames alone and metrics.json says how."""
+    kw = dict(method="single", ds=1, frames=300, plots=False)
+    raw = run_vpr(_opts(tmp_path, output=str(tmp_path / "raw"), **kw))
+    res = run_vpr(_opts(tmp_path, output=str(tmp_path / "map"), positions="odometry:map", **kw))
+    m = json.loads((Path(res.output) / "metrics.json").read_text())
+    assert m["positions"] == "odometry:map" and m["route_filter"]["kidnap"] == 0.001
+    assert m["route_filter"]["route_length_m"] > 10_000  # 300 Nordland frames, ~240 m apart
+    assert m["recall_at_1"] >= raw.metrics["recall_at_1"] + 0.2
+    assert m["auc"] > raw.metrics["auc"] + 0.2
