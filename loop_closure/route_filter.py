@@ -14,14 +14,16 @@ log-probabilities, SeqSLAM's, Delta's, single-frame).
    distance); the grid has cells of ``resolution_m`` (default 1/8 of the median spacing of the
    places). Each cell looks like its nearest place; a cell holding several places (a station
    stop) looks like their mean, and reports the best-scoring of them.
-2. Predict: every cell moves by +d (forward layer) or -d (reverse layer), split linearly between
-   the two nearest cells, then a Gaussian blur of sigma = hypot(distance_sigma_rel * d,
-   distance_sigma_m); mass pushed past the route's ends restarts uniformly. Then ``turn`` of each
-   layer's mass switches direction and ``kidnap`` of all mass restarts uniformly (recovers from a
-   wrong lock).
+2. Predict: every cell moves by +d (forward layer) or -d (reverse layer) with a Gaussian
+   distance error of sigma = hypot(distance_sigma_rel * d, distance_sigma_m), sampled at the
+   fractional cell offset (no interpolation blur); mass pushed past the route's ends restarts
+   uniformly. Then ``turn`` of each layer's mass switches direction and ``kidnap`` of all mass
+   restarts uniformly (recovers from a wrong lock). Measured cost: ~4 ms a frame for 3576 places
+   (28,600 cells); it grows with the route's length in cells (a 35,768-place route at 3 m cells:
+   ~30 ms a frame).
 3. Update: likelihood = trust * softmax(z / temperature) + (1 - trust) / N, with z the row's
-   scores robustly z-scored (median, MAD) over the finite entries (one rule for every method's score scale; the raw
-   DeepSeqSLAM probabilities are far too confident across seasons).
+   scores robustly z-scored (median, MAD) over the finite entries (one rule for every method's
+   score scale; the raw DeepSeqSLAM probabilities are far too confident across seasons).
 
 Why a grid, not the frames as states: snapping the belief to the nearest frame every step throws
 away where between two frames the query is, and a route with regular appearance aliasing then
@@ -135,38 +137,47 @@ class RouteFilter:
         layers = 2 if self.cfg.turn > 0 else 1
         self.belief = np.full((layers, self.cells), 1.0 / (layers * self.cells))
 
-    def _shift(self, b: np.ndarray, cells: float, blur: np.ndarray) -> np.ndarray:
-        """b (C,) moved by ``cells`` (fractional, split linearly) and blurred by the kernel ``blur``;
-        mass leaving the route is spread uniformly."""
-        c = self.cells
+    def _kernel(self, distance: float) -> tuple[int, np.ndarray]:
+        """The step's transition as (whole-cell shift i, kernel over cells i - h .. i + h): the
+        Gaussian blur of the odometry's distance error, centred on the fractional rest of d."""
+        cfg = self.cfg
+        sigma = float(np.hypot(cfg.distance_sigma_rel * distance, cfg.distance_sigma_m)) / self.res
+        cells = distance / self.res
         i = int(np.floor(cells))
-        frac = cells - i
-        out = np.zeros(c)
-        for off, w in ((i, 1.0 - frac), (i + 1, frac)):
-            if w <= 0 or abs(off) >= c:
-                continue
-            if off >= 0:
-                out[off:] += w * b[:c - off]
-            else:
-                out[:c + off] += w * b[-off:]
-        out = np.convolve(out, blur, mode="same") if len(blur) > 1 else out
-        return out + (b.sum() - out.sum()) / c
+        half = int(np.ceil(4.0 * sigma)) + 1
+        x = np.arange(-half, half + 1) - (cells - i)
+        k = np.exp(-0.5 * (x / sigma) ** 2)
+        return i, k / k.sum()
 
     def predict(self, distance: float) -> None:
-        """Move the belief by an odometry step of ``distance`` metres (>= 0)."""
+        """Move the belief by an odometry step of ``distance`` metres (>= 0): forward layer by +d,
+        reverse layer by -d, blurred by the distance error; mass leaving the route restarts
+        uniformly, then the turn and kidnap mixing."""
+        from scipy.ndimage import correlate1d
+
         d = float(distance)
         if not np.isfinite(d) or d < 0:
             raise ValueError(f"odometry step distance must be finite and >= 0, got {distance!r}")
-        cfg = self.cfg
-        sigma = float(np.hypot(cfg.distance_sigma_rel * d, cfg.distance_sigma_m)) / self.res
-        half = int(np.ceil(4.0 * sigma))
-        x = np.arange(-half, half + 1)
-        blur = np.exp(-0.5 * (x / sigma) ** 2)
-        blur /= blur.sum()
-        b = np.stack([self._shift(layer, sign * d / self.res, blur) for layer, sign in zip(self.belief, (1.0, -1.0))])
-        if len(b) == 2:
-            b = (1.0 - cfg.turn) * b + cfg.turn * b[::-1]
-        self.belief = (1.0 - cfg.kidnap) * b + cfg.kidnap / b.size
+        cfg, c = self.cfg, self.cells
+        shift, k = self._kernel(d)
+        half = len(k) // 2
+        out = np.zeros_like(self.belief)
+        for layer, sign in enumerate((1, -1)[:len(self.belief)]):
+            # out[j] = sum_t k[t] b[j - sign*shift - (t - half)]: blur (correlate with the mirrored
+            # kernel) then move by whole cells; beyond the ends counts as zero
+            blurred = correlate1d(self.belief[layer], k[::-1] if sign > 0 else k, mode="constant", cval=0.0)
+            off = sign * shift
+            if abs(off) < c:
+                if off >= 0:
+                    out[layer, off:] = blurred[:c - off]
+                else:
+                    out[layer, :c + off] = blurred[-off:]
+        lost = 1.0 - out.sum()  # mass pushed past the route's ends
+        if len(out) == 2:
+            out = (1.0 - cfg.turn) * out + cfg.turn * out[::-1]
+        out *= 1.0 - cfg.kidnap
+        out += (cfg.kidnap + (1.0 - cfg.kidnap) * lost) / out.size
+        self.belief = out
 
     def update(self, scores: np.ndarray) -> np.ndarray:
         """Weigh the belief by one query frame's scores (N,) -> the posterior of each place (N,):
