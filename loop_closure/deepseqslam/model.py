@@ -93,12 +93,21 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
     w_hh_t = _gate_rows(net, net.lstm.weight_hh_l0).t()
     w_pos = _gate_rows(net, net.lstm.weight_ih_l0[:, d:]).t() if window_pos is not None else None
     h = c = None
+    b = idx.shape[0]
+    # windows ending at consecutive frames (the usual case) read consecutive rows of xp at every
+    # step: then the GEMM reads them in place instead of after a gather copy
+    runs = b == 1 or bool(torch.all(idx[1:] - idx[:-1] == 1))
     for t in range(idx.shape[1]):
-        gates = xp[idx[:, t]]
+        if runs:
+            first = int(idx[0, t])
+            rows = xp[first:first + b]
+            gates = rows.clone() if h is None else torch.addmm(rows, h, w_hh_t)
+        else:
+            gates = xp[idx[:, t]]
+            if h is not None:
+                gates.addmm_(h, w_hh_t)
         if w_pos is not None:
             gates.addmm_(window_pos[:, t], w_pos)
-        if h is not None:
-            gates.addmm_(h, w_hh_t)
         gates.sigmoid_()
         i, f, o, g = gates.chunk(4, dim=1)  # g holds sigmoid(2x): tanh(x) = 2 g - 1
         if c is None:

@@ -157,6 +157,11 @@ def test_fast_window_inference_equals_torch_lstm(positions):
         pos = torch.from_numpy(m.norm(xy[idx])) if positions else None
         h = window_states(m.net, input_projection(m.net, torch.from_numpy(feats)), torch.from_numpy(idx), pos)
         np.testing.assert_allclose(h.numpy(), out[:, -1].numpy(), atol=1e-5)
+        # windows past the start read consecutive rows (the in-place path): same numbers
+        full = slice(m.ds - 1, None)
+        h2 = window_states(m.net, input_projection(m.net, torch.from_numpy(feats)), torch.from_numpy(idx[full]),
+                           None if pos is None else pos[full])
+        np.testing.assert_allclose(h2.numpy(), out[full, -1].numpy(), atol=1e-5)
         i, p = head_topk(m.net, h, 3)
     prob = torch.softmax(logits, dim=1)
     ref_p, ref_i = prob.topk(3, dim=1)
