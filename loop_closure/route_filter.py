@@ -15,8 +15,8 @@ log-probabilities, SeqSLAM's, Delta's, single-frame).
    places). Each cell looks like its nearest place; a cell holding several places (a station
    stop) looks like their mean, and reports the best-scoring of them.
 2. Predict: every cell moves by +d (forward layer) or -d (reverse layer) with a Gaussian
-   distance error of sigma = hypot(distance_sigma_rel * d, distance_sigma_m), sampled at the
-   fractional cell offset (no interpolation blur); mass pushed past the route's ends restarts
+   distance error of sigma = hypot(distance_sigma_rel * d, distance_sigma_m) (the kernel's mean
+   is exactly d, also when sigma is under a cell); mass pushed past the route's ends restarts
    uniformly. Then ``turn`` of each layer's mass switches direction and ``kidnap`` of all mass
    restarts uniformly (recovers from a wrong lock). Measured cost: ~4 ms a frame for 3576 places
    (28,600 cells); it grows with the route's length in cells (a 35,768-place route at 3 m cells:
@@ -116,6 +116,8 @@ class RouteFilter:
         self.s = route_arclength(ref_positions)
         self.cfg = config
         self.n = len(self.s)
+        if not self.s[-1] > 0:
+            raise ValueError("route positions: all reference frames are at one place (a route needs length)")
         gaps = np.diff(self.s)
         moving = gaps[gaps > 1e-6]
         if resolution_m is None:
@@ -139,15 +141,22 @@ class RouteFilter:
 
     def _kernel(self, distance: float) -> tuple[int, np.ndarray]:
         """The step's transition as (whole-cell shift i, kernel over cells i - h .. i + h): the
-        Gaussian blur of the odometry's distance error, centred on the fractional rest of d."""
+        Gaussian blur of the odometry's distance error sampled on the cells, split between
+        offsets 0 and 1 by the fractional rest of d. Its mean is exactly d in cells whatever the
+        blur (a Gaussian sampled at the fractional offset alone rounds the move to the nearest
+        cell once sigma is under ~0.6 cells: 10 m steps on 30 m cells would never move)."""
         cfg = self.cfg
         sigma = float(np.hypot(cfg.distance_sigma_rel * distance, cfg.distance_sigma_m)) / self.res
         cells = distance / self.res
         i = int(np.floor(cells))
+        frac = cells - i
         half = int(np.ceil(4.0 * sigma)) + 1
-        x = np.arange(-half, half + 1) - (cells - i)
-        k = np.exp(-0.5 * (x / sigma) ** 2)
-        return i, k / k.sum()
+        x = np.arange(-half, half + 1, dtype=np.float64)
+        g = np.exp(-0.5 * (x / sigma) ** 2)
+        g /= g.sum()
+        k = (1.0 - frac) * g
+        k[1:] += frac * g[:-1]  # the same blur one cell further
+        return i, k
 
     def predict(self, distance: float) -> None:
         """Move the belief by an odometry step of ``distance`` metres (>= 0): forward layer by +d,

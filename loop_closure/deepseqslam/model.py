@@ -156,7 +156,8 @@ def head_topk(net: DeepSeqNet, h: torch.Tensor, k: int, extra_logits: torch.Tens
             logits += extra_logits[:, c0:c1]
         cl, ci = _row_max(logits) if k == 1 else logits.topk(min(k, c1 - c0), dim=1)
         ci = ci + c0
-        m = cl[:, :1]
+        # a chunk that is all -inf (e.g. an extra term excluding places) must add 0, not NaN
+        m = cl[:, :1].clamp_min(torch.finfo(cl.dtype).min)
         s = logits.sub_(m).exp_().sum(dim=1, keepdim=True)
         if run_max is None:
             run_max, run_sum, top_l, top_i = m, s, cl, ci

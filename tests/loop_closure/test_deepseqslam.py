@@ -191,6 +191,13 @@ def test_streamed_head_softmax_equals_full_softmax():
             i, p = head_topk(net, h, 4, extra, chunk=chunk)
             np.testing.assert_array_equal(i.numpy(), ref_i.numpy())
             np.testing.assert_allclose(p.numpy(), ref_p.numpy(), rtol=1e-5, atol=1e-7)
+        blocked = extra.clone()
+        blocked[:, :128] = -float("inf")  # a whole chunk excluded
+        with torch.no_grad():
+            want = torch.softmax(net.head(h) + blocked, dim=1).topk(2, dim=1)
+        got = head_topk(net, h, 2, blocked, chunk=128)
+        np.testing.assert_array_equal(got[0].numpy(), want.indices.numpy())
+        np.testing.assert_allclose(got[1].numpy(), want.values.numpy(), rtol=1e-5, atol=1e-7)
         for chunk in (5, 128, 4096):  # k = 1 takes the grouped argmax on 128-wide chunks
             i, p = head_topk(net, h, 1, extra, chunk=chunk)
             np.testing.assert_array_equal(i[:, 0].numpy(), ref_i[:, 0].numpy())

@@ -132,3 +132,25 @@ def test_bad_input_is_named(rng):
         RouteFilterConfig(trust=0.0)
     with pytest.raises(ValueError, match="kidnap"):
         RouteFilterConfig(kidnap=1.0)
+
+
+def test_predict_moves_the_mean_by_the_odometry_distance_both_ways():
+    """On 30 m cells, 100 steps of 10 m move a spike 1000 m forward in the forward layer and back in
+    the reverse layer (sub-cell steps are not rounded away), and no mass is made or lost."""
+    xy = np.stack([np.arange(200) * 240.0, np.zeros(200)], axis=1)
+    f = RouteFilter(xy, RouteFilterConfig(kidnap=0.0, turn=1e-9))
+    assert f.res == pytest.approx(30.0)
+    x = (np.arange(f.cells) + 0.5) * f.res
+    start = f.cells // 2
+    f.belief = np.zeros_like(f.belief)
+    f.belief[:, start] = 0.5
+    for _ in range(100):
+        f.predict(10.0)
+    fwd, rev = f.belief
+    assert np.isclose(f.belief.sum(), 1.0)
+    assert (fwd * x).sum() / fwd.sum() - x[start] == pytest.approx(1000.0, abs=1.0)
+    assert (rev * x).sum() / rev.sum() - x[start] == pytest.approx(-1000.0, abs=1.0)
+    f.predict(0.0)
+    assert np.isclose(f.belief.sum(), 1.0)
+    with pytest.raises(ValueError, match="one place"):
+        RouteFilter(np.zeros((5, 2)))
