@@ -12,8 +12,8 @@ log-probabilities, SeqSLAM's, Delta's, single-frame).
 
 1. Route: the reference positions (N, 2) metres give each place its arc length s (cumulative
    distance); the grid has cells of ``resolution_m`` (default 1/8 of the median spacing of the
-   places). Each cell looks like its nearest place; a cell holding several places (a station
-   stop) looks like their mean, and reports the best-scoring of them.
+   places). Each cell looks like its nearest place; places that share a cell (a station stop)
+   look like their mean and report the best-scoring of them.
 2. Predict: every cell moves by +d (forward layer) or -d (reverse layer) with a Gaussian
    distance error of sigma = hypot(distance_sigma_rel * d, distance_sigma_m) (the kernel's mean
    is exactly d, also when sigma is under a cell); mass pushed past the route's ends restarts
@@ -129,7 +129,7 @@ class RouteFilter:
         centre = (np.arange(self.cells) + 0.5) * self.res
         right = np.clip(np.searchsorted(self.s, centre), 1, self.n - 1)
         self._nearest = np.where(centre - self.s[right - 1] <= self.s[right] - centre, right - 1, right)
-        # places sharing a cell (stops, dense stretches): the cell takes the best of them
+        # places sharing a cell (stops, dense stretches): see update()
         self._cell_of = np.minimum((self.s / self.res).astype(np.int64), self.cells - 1)
         self._shared = np.bincount(self._cell_of, minlength=self.cells)[self._cell_of] > 1
         self.reset()
@@ -195,19 +195,23 @@ class RouteFilter:
             raise ValueError(f"scores must have one entry per reference place ({self.n}), got {len(scores)}")
         cfg = self.cfg
         like = cfg.trust * zscore_likelihood(scores, cfg.temperature) + (1.0 - cfg.trust) / self.n
-        rep = self._nearest.copy()
-        cell_like = like[rep]
+        place_like, place_rep = like, np.arange(self.n)
         if self._shared.any():
-            # a shared cell looks like the mean of its places (each is equally likely the one the
-            # query is at; their max would make stops attract the belief) and reports its best one
+            # places sharing a cell (a stop) look like their mean (each is equally likely the one
+            # the query is at; their max would make stops attract the belief) and report their
+            # best one, in the shared cell and in every cell whose nearest place is one of them
             idx = np.flatnonzero(self._shared)
             cells = self._cell_of[idx]
-            cell_like[cells] = 0.0
-            np.add.at(cell_like, cells, like[idx])
-            cell_like[cells] /= np.bincount(cells, minlength=self.cells)[cells]
+            mean = np.bincount(cells, weights=like[idx], minlength=self.cells) / \
+                np.maximum(np.bincount(cells, minlength=self.cells), 1)
             order = idx[np.lexsort((-like[idx], cells))]
             first = np.unique(self._cell_of[order], return_index=True)[1]
-            rep[self._cell_of[order[first]]] = order[first]
+            best = np.zeros(self.cells, np.int64)
+            best[self._cell_of[order[first]]] = order[first]
+            place_like, place_rep = like.copy(), place_rep.copy()
+            place_like[idx], place_rep[idx] = mean[cells], best[cells]
+        cell_like = place_like[self._nearest]
+        rep = place_rep[self._nearest]
         b = self.belief * cell_like
         self.belief = b / b.sum()
         return np.bincount(rep, weights=self.belief.sum(axis=0), minlength=self.n)

@@ -154,3 +154,18 @@ def test_predict_moves_the_mean_by_the_odometry_distance_both_ways():
     assert np.isclose(f.belief.sum(), 1.0)
     with pytest.raises(ValueError, match="one place"):
         RouteFilter(np.zeros((5, 2)))
+
+
+def test_a_stop_looks_like_the_mean_of_its_places_from_every_cell():
+    """Three places at one arc length (a stop): every cell that maps to them, not only the one
+    holding them, is weighed by their mean likelihood, and their mass goes to the best of them."""
+    s = np.array([0, 10, 20, 30, 30, 30, 40, 50.0])
+    f = RouteFilter(np.stack([s, np.zeros_like(s)], axis=1), resolution_m=2.5)
+    scores = np.array([0, 0, 0, 5, 1, 3, 0, 0.0])
+    like = 0.5 * zscore_likelihood(scores) + 0.5 / len(s)
+    post = f.update(scores)  # from a flat belief: the cell weights are the likelihoods
+    b = f.belief.sum(axis=0)
+    stop_cells = np.flatnonzero(np.isin(f._nearest, [3, 4, 5]))
+    assert len(stop_cells) > 1
+    np.testing.assert_allclose(b[stop_cells] / b[0], like[3:6].mean() / like[0])
+    assert post[3] > 0 and post[4] == 0 and post[5] == 0  # reported as the best-scoring place
