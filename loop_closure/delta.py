@@ -136,6 +136,11 @@ class DeltaDescriptors(StreamingRecognizer):
             s[~np.isfinite(s)] = -2.0 * self.ds
             yield a, s
 
+    def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
+        """Yield (row_start, scores (B, N) float32) of the query traversal, a block of rows at
+        a time (what ``loop_closure.route_filter`` consumes without holding (M, N))."""
+        return self._blocks(descriptors)
+
     def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
         """(M, D) query traversal -> scores (M, N) float32."""
         return collect_full(self._blocks(descriptors), len(descriptors), len(self._require_fit()))

@@ -251,8 +251,9 @@ class RouteFilter:
 
 def score_blocks(recognizer, descriptors: np.ndarray, positions: np.ndarray | None = None):
     """(row_start, (B, N) scores) blocks of a query traversal for ``RouteFilter.run``: streamed
-    log-probabilities where the recognizer has them (DeepSeqSLAM), else its whole score matrix."""
-    blocks = getattr(recognizer, "log_prob_blocks", None)
+    where the recognizer streams them (DeepSeqSLAM's log-probabilities, single-frame, Delta), else
+    its whole (M, N) score matrix (SeqSLAM, whose centred search needs the neighbouring rows)."""
+    blocks = getattr(recognizer, "score_blocks", None)
     if blocks is not None:
         return blocks(descriptors, positions)
     return [(0, recognizer.match(descriptors, positions))]

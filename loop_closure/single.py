@@ -49,6 +49,11 @@ class SingleFrame(StreamingRecognizer):
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
         return streamed_blocks(len(q), self.block_rows, lambda a, b: q[a:b] @ ref.T)
 
+    def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
+        """Yield (row_start, cosine similarities (B, N) float32) of the query traversal, a block of rows at
+        a time (what ``loop_closure.route_filter`` consumes without holding (M, N))."""
+        return self._blocks(descriptors)
+
     def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
         """(M, D) -> cosine similarities (M, N) float32."""
         return collect_full(self._blocks(descriptors), len(descriptors), len(self._require_fit()))

@@ -315,9 +315,10 @@ class DeepSeqSLAM:
                 logits = self.net.head(h)
                 yield a, f(logits if motion is None else logits + motion, dim=1).cpu().numpy()
 
-    def log_prob_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
+    def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
         """Yield (row_start, log-probabilities (B, N) float32) of the windows ending at each query
-        frame, ``block_rows`` rows at a time (what ``loop_closure.route_filter`` consumes)."""
+        frame, ``block_rows`` rows at a time (what ``loop_closure.route_filter`` consumes; logs,
+        since the probabilities underflow)."""
         return self._blocks(descriptors, positions, log=True)
 
     def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
