@@ -9,6 +9,10 @@ Ground truth: frame-aligned datasets of equal length (``frame_aligned`` attribut
 use true reference index = query index; otherwise both need positions (gt poses or GPS) and the
 true reference index is the query's nearest reference position. A match is correct within
 ``tolerance`` frames of it (default ds + 10, the paper's), or within ``max_distance_m`` metres.
+
+``--positions odometry:map``: the method's score rows go through ``loop_closure.route_filter``
+along the reference route (the reference's map positions), driven by the query's odometry step
+distances; ``metrics.json`` then records the filter's settings under ``route_filter``.
 """
 
 from __future__ import annotations
