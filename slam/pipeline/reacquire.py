@@ -20,6 +20,7 @@ import numpy as np
 
 from backend.types import NodeKey, PlaceConstraint, RobustKernel
 from loop_closure.base import PlaceMatch
+from slam.geometry import rotation_angle
 from slam.pipeline.outputs import PlaceMatchRecord
 from slam.pipeline.relocalize import consistent_anchor
 
@@ -111,8 +112,7 @@ class MatchHandling:
             T_anchor, how = fit.T_map_session, f"{fit.n} consistent matches, fit rms {fit.rms_m:.2f} m"
             if T_v is not None:
                 D = np.linalg.inv(T_anchor) @ T_v
-                ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)))
-                if np.linalg.norm(D[:3, 3]) < self.s.gate_m and ang < 20.0:
+                if np.linalg.norm(D[:3, 3]) < self.s.gate_m and np.degrees(rotation_angle(D)) < 20.0:
                     T_anchor = T_v  # the verified pose is finer than the fit of place positions
         else:
             best = self._verified_anchor() if Wv > 0 else None
@@ -144,24 +144,25 @@ class MatchHandling:
         d = float(np.linalg.norm(pred[:3, 3] - self.map_poses[m.ref_idx, :3, 3]))
         gate = max(self.s.gate_m, self.s.gate_sigmas * self.last_sigma)
         if d > gate:
-            rec.reason = f"gated: {d:.1f} m from the estimate"
-            self.stats.rejected += 1
-            self.contra.append(_Candidate(k, m.ref_idx, m.score))
-            if self._consistent(self.contra) is not None:
-                self.rejections += 1
+            self._contradicted(k, m, rec, f"gated: {d:.1f} m from the estimate")
             return
         verified = self._verify(k, m.ref_idx) if self.stats.accepted % max(1, self.s.verify_every) == 0 else None
         if not self._add_constraint(k, m.ref_idx, verified, m.score):
-            rec.reason = "rejected by the chi2 gate"
-            self.stats.rejected += 1
-            self.contra.append(_Candidate(k, m.ref_idx, m.score))
-            if self._consistent(self.contra) is not None:
-                self.rejections += 1
+            self._contradicted(k, m, rec, "rejected by the chi2 gate")
             return
         self.contra.clear()
         self.rejections = 0
         rec.accepted, rec.verified, rec.reason = True, verified is not None, "verified" if verified is not None else "gated in"
         self.dist_since_accept = 0.0
+
+    def _contradicted(self, k: int, m: PlaceMatch, rec: PlaceMatchRecord, reason: str) -> None:
+        """A tracking match the estimate rejects: counted, and kept as evidence that the estimate
+        may be the wrong one (enough self-consistent rejections in a row lose the track)."""
+        rec.reason = reason
+        self.stats.rejected += 1
+        self.contra.append(_Candidate(k, m.ref_idx, m.score))
+        if self._consistent(self.contra) is not None:
+            self.rejections += 1
 
     def _track_map(self, k: int, rec: PlaceMatchRecord | None) -> None:
         """Verify frame k against the map place nearest to its prediction; a verified, plausible
@@ -197,8 +198,8 @@ class MatchHandling:
             return None
         # the same route driven again: the two views are a lane apart at most, facing the same way
         T = res.T_query_ref
-        ang = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
-        if np.linalg.norm(T[:3, 3]) > self.s.verify_max_offset_m or ang > self.s.verify_max_angle_deg:
+        if np.linalg.norm(T[:3, 3]) > self.s.verify_max_offset_m or \
+                np.degrees(rotation_angle(T)) > self.s.verify_max_angle_deg:
             return None
         return T
 
