@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
+from scipy.ndimage import correlate1d
 
 from loop_closure.matching import TopKMatches, topk_rows
 
@@ -73,7 +74,7 @@ def route_arclength(positions: np.ndarray) -> np.ndarray:
     p = np.asarray(positions, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] < 2 or len(p) < 2 or not np.isfinite(p[:, :2]).all():
         raise ValueError(f"route positions must be finite (N >= 2, 2), got shape {p.shape}")
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1))])
+    return np.cumsum(step_distances(p))
 
 
 def step_distances(positions: np.ndarray) -> np.ndarray:
@@ -129,9 +130,11 @@ class RouteFilter:
         centre = (np.arange(self.cells) + 0.5) * self.res
         right = np.clip(np.searchsorted(self.s, centre), 1, self.n - 1)
         self._nearest = np.where(centre - self.s[right - 1] <= self.s[right] - centre, right - 1, right)
-        # places sharing a cell (stops, dense stretches): see update()
-        self._cell_of = np.minimum((self.s / self.res).astype(np.int64), self.cells - 1)
-        self._shared = np.bincount(self._cell_of, minlength=self.cells)[self._cell_of] > 1
+        # places sharing a cell (stops, dense stretches; see update()): their indices, sorted by
+        # cell, the group (0..G-1) of each and the size of each group
+        cell_of = np.minimum((self.s / self.res).astype(np.int64), self.cells - 1)
+        self._shared = np.flatnonzero(np.bincount(cell_of, minlength=self.cells)[cell_of] > 1)
+        _, self._group, self._group_size = np.unique(cell_of[self._shared], return_inverse=True, return_counts=True)
         self.reset()
 
     def reset(self) -> None:
@@ -162,8 +165,6 @@ class RouteFilter:
         """Move the belief by an odometry step of ``distance`` metres (>= 0): forward layer by +d,
         reverse layer by -d, blurred by the distance error; mass leaving the route restarts
         uniformly, then the turn and kidnap mixing."""
-        from scipy.ndimage import correlate1d
-
         d = float(distance)
         if not np.isfinite(d) or d < 0:
             raise ValueError(f"odometry step distance must be finite and >= 0, got {distance!r}")
@@ -196,20 +197,16 @@ class RouteFilter:
         cfg = self.cfg
         like = cfg.trust * zscore_likelihood(scores, cfg.temperature) + (1.0 - cfg.trust) / self.n
         place_like, place_rep = like, np.arange(self.n)
-        if self._shared.any():
+        if len(self._shared):
             # places sharing a cell (a stop) look like their mean (each is equally likely the one
             # the query is at; their max would make stops attract the belief) and report their
             # best one, in the shared cell and in every cell whose nearest place is one of them
-            idx = np.flatnonzero(self._shared)
-            cells = self._cell_of[idx]
-            mean = np.bincount(cells, weights=like[idx], minlength=self.cells) / \
-                np.maximum(np.bincount(cells, minlength=self.cells), 1)
-            order = idx[np.lexsort((-like[idx], cells))]
-            first = np.unique(self._cell_of[order], return_index=True)[1]
-            best = np.zeros(self.cells, np.int64)
-            best[self._cell_of[order[first]]] = order[first]
+            idx, group = self._shared, self._group
+            mean = np.bincount(group, weights=like[idx]) / self._group_size
+            order = np.lexsort((-like[idx], group))  # by group, best first
+            first = np.unique(group[order], return_index=True)[1]
             place_like, place_rep = like.copy(), place_rep.copy()
-            place_like[idx], place_rep[idx] = mean[cells], best[cells]
+            place_like[idx], place_rep[idx] = mean[group], idx[order[first]][group]
         cell_like = place_like[self._nearest]
         rep = place_rep[self._nearest]
         b = self.belief * cell_like
