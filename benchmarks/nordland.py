@@ -70,7 +70,7 @@ def run(args) -> list[dict]:
     from slam.datasets.registry import open_sequence
     from dataclasses import astuple
 
-    from slam.positions import OdometryNoise, make_positions
+    from slam.positions import OdometryNoise, dataset_xy, make_positions
     from slam.vpr_run import build_recognizer, default_augment, reference_augmentation
 
     root = Path(args.data)
@@ -85,8 +85,6 @@ def run(args) -> list[dict]:
         grey = np.array([cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).mean() for p in qry.files[:n]])
         keep = grey >= DARK
         tunnels = f"excluded from evaluation ({int((~keep).sum())} dark query frames)"
-    from slam.positions import dataset_xy
-
     ref_xy = dataset_xy(ref)  # the map's positions of the reference frames (the route filter's route)
     f = args.odometry_noise
     noise = OdometryNoise(*(f * v for v in astuple(OdometryNoise())))

@@ -86,10 +86,10 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
     Why not ``nn.LSTM``: sliding windows share frames, so the input projection W_ih d is computed
     once per frame (M rows) instead of once per window step (B x T rows), the first step skips
     the recurrent product (h_0 = 0), and a window can be scored alone (``DeepSeqSLAM.query``).
-    Measured: the LSTM part takes 1.45x less CPU time than ``nn.LSTM`` (4000 windows, ds 10, one
-    thread); a whole 35,768 x 35,768 match is only 1.03x faster, the classifier dominates
-    (benchmarks/matching_scale.py, ``speedup_vs_nn_lstm``)."""
-    h_dim, d = net.cfg.hidden, net.cfg.descriptor_dim
+    Measured with ``head_topk``: a whole match is 1.2x faster than ``nn.LSTM`` + ``nn.Linear`` +
+    softmax on the same windows (benchmarks/matching_scale.py, ``speedup_vs_nn_lstm``; the
+    classifier dominates at 35,768 places)."""
+    d = net.cfg.descriptor_dim
     w_hh_t = _gate_rows(net, net.lstm.weight_hh_l0).t()
     w_pos = _gate_rows(net, net.lstm.weight_ih_l0[:, d:]).t() if window_pos is not None else None
     h = c = None
