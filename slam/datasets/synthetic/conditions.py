@@ -134,6 +134,29 @@ def _lamp_glow(img: np.ndarray, vb: ViewBuffers, view: ViewInfo, K: np.ndarray, 
         img[y0:y1, x0:x1] += 230.0 * g
 
 
+# Weather particles (flakes, streaks, lens droplets) are drawn on the grid of this reference
+# camera (the dataset's native 512 x 384) and area-resampled to the render size, so a flake covers
+# the same angle at every resolution. Drawn straight at the render size, a 256 x 192 view had
+# flakes of twice the angular size and four times the density of the 512 x 384 view: a different
+# weather, not a coarser picture of the same one.
+PARTICLE_GRID_WIDTH = 512
+
+
+def _particle_grid(W: int, H: int) -> tuple[int, int]:
+    """(width, height) of the particle canvas: the reference pixel pitch over the render's field."""
+    return PARTICLE_GRID_WIDTH, max(1, round(H * PARTICLE_GRID_WIDTH / W))
+
+
+def _to_render_size(layer: np.ndarray, W: int, H: int) -> np.ndarray:
+    """A (PH, PW) float32 particle layer resampled to (H, W); area-averaged when shrinking."""
+    import cv2
+
+    if layer.shape == (H, W):
+        return layer
+    interp = cv2.INTER_AREA if W < layer.shape[1] else cv2.INTER_LINEAR
+    return cv2.resize(layer, (W, H), interpolation=interp)
+
+
 def _road_mask(vb: ViewBuffers, world: World) -> np.ndarray:
     g = world.ground
     m = vb.kind == KIND_GROUND
@@ -177,12 +200,13 @@ def apply_condition(condition: str, vb: ViewBuffers, view: ViewInfo, K: np.ndarr
         img = _fog(img, vb, 38.0, 205.0)
         _paint_sky(img, sky, view, pano)
         n = 1100
-        fx, fy = rng.uniform(0, W, n), rng.uniform(0, H, n)
-        flakes = np.zeros((H, W), np.float32)
+        PW, PH = _particle_grid(W, H)
+        fx, fy = rng.uniform(0, PW, n), rng.uniform(0, PH, n)
+        flakes = np.zeros((PH, PW), np.float32)
         rad = rng.choice([0, 1, 1, 2], n)
         for x, y, r in zip(fx.astype(int), fy.astype(int), rad):
             cv2.circle(flakes, (int(x), int(y)), int(r), 1.0, -1)
-        flakes = cv2.GaussianBlur(flakes, (0, 0), 0.8)
+        flakes = _to_render_size(cv2.GaussianBlur(flakes, (0, 0), 0.8), W, H)
         img = img * (1 - flakes) + 245 * flakes
         img += rng.standard_normal(img.shape, np.float32) * np.float32(2.0)
     elif condition == "rain":
@@ -194,17 +218,20 @@ def apply_condition(condition: str, vb: ViewBuffers, view: ViewInfo, K: np.ndarr
         img = _fog(img, vb, 75.0, 150.0)
         _paint_sky(img, sky, view, pano)
         img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.7)
-        streaks = np.zeros((H, W), np.float32)
+        PW, PH = _particle_grid(W, H)
+        streaks = np.zeros((PH, PW), np.float32)
         for _ in range(400):
-            x, y = rng.uniform(0, W), rng.uniform(0, H)
+            x, y = rng.uniform(0, PW), rng.uniform(0, PH)
             L, ang = rng.uniform(8, 28), np.radians(rng.uniform(70, 85))
             cv2.line(streaks, (int(x), int(y)), (int(x + L * np.cos(ang)), int(y + L * np.sin(ang))), 1.0, 1, cv2.LINE_AA)
+        streaks = _to_render_size(streaks, W, H)
         img = img * (1 - 0.3 * streaks) + 210 * 0.3 * streaks
-        blurred = cv2.GaussianBlur(img, (0, 0), 6.0)
-        m = np.zeros((H, W), np.uint8)
+        blurred = cv2.GaussianBlur(img, (0, 0), 6.0 * W / PW)
+        m = np.zeros((PH, PW), np.uint8)
         for _ in range(int(rng.integers(10, 22))):  # lens droplets: a defocused, brightened view
-            cv2.circle(m, (int(rng.uniform(0, W)), int(rng.uniform(0, H))), int(rng.uniform(6, 30)), 1, -1, cv2.LINE_AA)
-        img = np.where(m > 0, 0.85 * blurred + 25, img)
+            cv2.circle(m, (int(rng.uniform(0, PW)), int(rng.uniform(0, PH))), int(rng.uniform(6, 30)), 1, -1, cv2.LINE_AA)
+        m = _to_render_size(m.astype(np.float32), W, H)
+        img = np.where(m > 0.5, 0.85 * blurred + 25, img)
         img += rng.standard_normal(img.shape, np.float32) * np.float32(2.5)
     else:
         raise ValueError(f"unknown synthetic condition {condition!r}; use one of day, night, snow, rain")
