@@ -44,7 +44,9 @@ class FeatureParams:
 
     max_corners: int = 1000
     quality: float = 0.005
-    min_distance: int = 10
+    # Corner spacing [px]; None: from the image (``corner_spacing``), so a 256-px image is not
+    # held to the spacing that suits a 512-px one.
+    min_distance: int | None = None
     klt_window: int = 15
     klt_levels: int = 3
     fb_threshold_px: float = 1.0  # forward-backward KLT consistency
@@ -53,19 +55,35 @@ class FeatureParams:
     fb_check: bool = True
 
 
+# Auto spacing: ``max_corners`` corners at this spacing would cover half the image; capped at 10 px,
+# the spacing measured best on 512 x 384 town frames and KITTI. At 256 x 192 it gives 5 px: with
+# 10 px the snow and rain views kept ~60 corners with depth and stereo VO failed on half the steps
+# (at 5 px: 59-60 of 60 steps, see docs/odometry.md).
+MAX_AUTO_SPACING_PX = 10
+
+
+def corner_spacing(p: FeatureParams, shape: tuple[int, ...]) -> int:
+    """Minimum distance [px] between corners of an (H, W) image: ``p.min_distance`` or the auto rule."""
+    if p.min_distance is not None:
+        return int(p.min_distance)
+    h, w = shape[:2]
+    return int(np.clip(round(np.sqrt(h * w / (2.0 * p.max_corners))), 2, MAX_AUTO_SPACING_PX))
+
+
 def detect_corners(grey: np.ndarray, p: FeatureParams, existing: np.ndarray | None = None, max_new: int | None = None) -> np.ndarray:
-    """GFTT corners (M, 2) float32, at least ``min_distance`` away from ``existing`` (K, 2) points."""
+    """GFTT corners (M, 2) float32, at least the corner spacing away from ``existing`` (K, 2) points."""
     import cv2
 
     n = p.max_corners if max_new is None else max_new
     if n <= 0:
         return np.zeros((0, 2), np.float32)
+    spacing = corner_spacing(p, grey.shape)
     mask = None
     if existing is not None and len(existing):
         mask = np.full(grey.shape, 255, np.uint8)
         for x, y in np.round(existing).astype(int):
-            cv2.circle(mask, (int(x), int(y)), p.min_distance, 0, -1)
-    c = cv2.goodFeaturesToTrack(grey, maxCorners=n, qualityLevel=p.quality, minDistance=p.min_distance, mask=mask, blockSize=5)
+            cv2.circle(mask, (int(x), int(y)), spacing, 0, -1)
+    c = cv2.goodFeaturesToTrack(grey, maxCorners=n, qualityLevel=p.quality, minDistance=spacing, mask=mask, blockSize=5)
     if c is None:
         return np.zeros((0, 2), np.float32)
     return c.reshape(-1, 2).astype(np.float32)

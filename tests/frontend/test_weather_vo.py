@@ -1,0 +1,42 @@
+"""Stereo VO under weather: particles (snow flakes, rain streaks, lens droplets) over a static
+scene must not take the motion estimate with them, at the small render size the session uses."""
+
+import numpy as np
+import pytest
+
+from frontend.features import FeatureParams, corner_spacing
+from frontend.geometry_utils import inverse_pose
+from frontend.stereo import StereoOdometry
+
+
+def test_corner_spacing_follows_the_image():
+    p = FeatureParams()
+    assert corner_spacing(p, (192, 256)) == 5
+    assert corner_spacing(p, (384, 512)) == 10
+    assert corner_spacing(p, (370, 1226)) == 10  # capped
+    assert corner_spacing(FeatureParams(min_distance=7), (192, 256)) == 7
+
+
+@pytest.mark.parametrize("condition", ["snow", "rain"])
+def test_stereo_vo_rides_through_weather(condition):
+    from slam.datasets.registry import open_sequence
+
+    n = 30
+    ds = open_sequence(f"synthetic-{condition}", width=256, height=192, frames=n, lidar=False)
+    vo = StereoOdometry(ds.rig)
+    ok, err, length = [], [], []
+    prev = None
+    for i in range(n):
+        f = ds[i]
+        s = vo.step(f.timestamp, f.images)
+        if prev is not None:
+            T_gt = inverse_pose(prev) @ f.gt_pose
+            ok.append(s.ok)
+            length.append(np.linalg.norm(T_gt[:3, 3]))
+            if s.ok:
+                err.append(np.linalg.norm(T_gt[:3, 3] - s.T_prev_curr[:3, 3]))
+        prev = f.gt_pose
+    # before: 1 of 60 (snow) and 2 of 60 (rain) steps tracked at this size
+    assert np.mean(ok) >= 0.9, f"{condition}: tracked {sum(ok)} of {len(ok)} steps"
+    # the particles do not drag the estimate: steps are right to a fraction of their length
+    assert np.median(err) < 0.25 * np.median(length), (np.median(err), np.median(length))
