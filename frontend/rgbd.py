@@ -19,12 +19,12 @@ from frontend.tracking import PnpTracker
 
 class RgbdOdometry(PnpTracker):
     """RGB-D VO. Params: the tracker's (see frontend.stereo.StereoOdometry) plus min_depth_m (0.2),
-    max_depth_m (6.0), depth_sigma_coeff (0.003 per metre), max_depth_jump (0.05: relative depth
+    max_depth_m (None: every depth the sensor reports; the depth sigma weighs far points), depth_sigma_coeff (0.003 per metre), max_depth_jump (0.05: relative depth
     spread in the 3x3 neighbourhood above which a corner sits on an edge and is dropped)."""
 
     name = "rgbd"
 
-    def __init__(self, rig: StereoRig | None = None, min_depth_m: float = 0.2, max_depth_m: float = 6.0,
+    def __init__(self, rig: StereoRig | None = None, min_depth_m: float = 0.2, max_depth_m: float | None = None,
                  depth_sigma_coeff: float = 0.003, max_depth_jump: float = 0.05, **params: Any) -> None:
         if rig is None:
             raise ValueError("rgbd odometry needs a rig with the colour camera's intrinsics (rig.left.K)")
@@ -35,7 +35,10 @@ class RgbdOdometry(PnpTracker):
         if rest:
             raise TypeError(f"rgbd odometry: unknown parameters {sorted(rest)}")
         self.rig = rig
-        self.min_depth_m, self.max_depth_m = min_depth_m, max_depth_m
+        # No range cap by default: a 6 m cap (a Kinect's range) dropped every point of an outdoor
+        # depth image beyond a car's bonnet and the town's RGB-D VO tracked 6 of 60 steps (50 without)
+        self.min_depth_m = min_depth_m
+        self.max_depth_m = np.inf if max_depth_m is None else float(max_depth_m)
         self.depth_sigma_coeff = depth_sigma_coeff
         self.max_depth_jump = max_depth_jump
         self._depth_img: np.ndarray | None = None
