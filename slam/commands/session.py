@@ -19,6 +19,7 @@ _KEY_ROWS = (
     ("reloc precision (5 m, 10 deg)", "reloc_precision"),
     ("time to first reloc [frames]", "time_to_first_reloc_frames"),
     ("place matches PR-AUC", "pr_auc"),
+    ("odometry failed-step share", "odometry_failed_share"),
     ("frames", "frames"),
     ("seconds", "seconds"),
     ("fps", "fps"),
@@ -75,7 +76,7 @@ def register(app: typer.Typer) -> None:
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor (see `slam vpr --help`)."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
-        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Map folder (default <results>/maps/<sequence>)."),
+        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Map folder (default <results>/maps/<sequence>/<odometry>__<descriptor>__<recognizer>)."),
         data_root: Optional[Path] = DataRootOption,
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
     ) -> None:

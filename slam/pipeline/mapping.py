@@ -30,6 +30,7 @@ from slam.fileio import atomic_path, atomic_write_json
 from slam.pipeline.adapters import gps_by_frame, gps_measurement, planar_axes, planar_positions
 from slam.pipeline.framepass import run_frame_pass
 from slam.pipeline.odometry import OdometryChain
+from slam.pipeline.odometry_health import odometry_health, report_health
 from slam.pipeline.outputs import safe_name
 from slam.pipeline.recognition import make_descriptor
 from slam.pipeline.settings import EffectiveConfig, fallback_information
@@ -51,8 +52,20 @@ class MapBuildResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
+def map_variant(cfg: EffectiveConfig) -> str:
+    """The map folder's name under its reference: what a whole map depends on, readable.
+
+    Odometry source, descriptor (name + parameter fingerprint) and recognizer: a run with another
+    of these builds its own map beside the others instead of rebuilding (and so destroying) the one
+    map of the reference. Finer settings (gates, training) are stage fingerprints inside a folder.
+    """
+    c = cfg.slam
+    return safe_name(f"{c.odometry.source}__{descriptor_key(cfg)}__{c.place_recognition.method}")
+
+
 def default_map_dir(cfg: EffectiveConfig, reference: str) -> Path:
-    return Path(cfg.slam.output.root) / "maps" / safe_name(reference)
+    """``<results>/maps/<reference>/<variant>`` (see ``map_variant``)."""
+    return Path(cfg.slam.output.root) / "maps" / safe_name(reference) / map_variant(cfg)
 
 
 def descriptor_key(cfg: EffectiveConfig) -> str:
@@ -141,6 +154,7 @@ class MapBuilder:
         res = run_frame_pass(self.ds, c.source, c.params, make_descriptor(d.name, d.params),
                              self.dir / "frames" / fp, self._p, "map: odometry + descriptors")
         res.chain.save(paths[0])
+        report_health(odometry_health(res.chain.ok, res.chain.rel, c.source), f"map of {self.reference}")
         for path, arr in ((paths[1], res.descriptors), (paths[2], res.thumbnails), (paths[3], res.cloud)):
             with atomic_path(path) as tmp:
                 with open(tmp, "wb") as f:

@@ -65,6 +65,14 @@ class LoopTrace:
     sigma: np.ndarray  # (M,) marginal position sigma of the online pose (inf while lost)
     state: list  # (M,) (state, backend session) per frame
     seconds: float
+    odometry_ok: np.ndarray | None = None  # (M,) bool: the source's own verdict on each step (frame 0: True)
+
+    def odometry_steps(self) -> np.ndarray:
+        """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""
+        rel = np.empty_like(self.local)
+        rel[0] = np.eye(4)
+        rel[1:] = np.linalg.inv(self.local[:-1]) @ self.local[1:]
+        return rel
 
 
 def _query_positions(cfg: EffectiveConfig, query_ds) -> tuple[np.ndarray | None, str]:
@@ -128,11 +136,13 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     sigma = np.full(frames, np.inf)
     state = []
     records = []
+    odo_ok = np.ones(frames, bool)
     t0 = time.perf_counter()
     with loop_threads(cfg.session.loop_threads):
         for k in range(frames):
             frame = query_ds[k]
             step = odo.step(frame)
+            odo_ok[k] = k == 0 or step.ok
             loc.set_frame(frame)
             d = descriptor.compute(place_image(frame))
             out = loc.step(k, ts[k], None if k == 0 else step, d)
@@ -146,8 +156,24 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             if progress is not None:
                 progress("localize", k + 1, frames)
     seconds = time.perf_counter() - t0
-    trace = LoopTrace(ts, online, claimed, np.stack(loc.local), records, sigma, state, seconds)
+    trace = LoopTrace(ts, online, claimed, np.stack(loc.local), records, sigma, state, seconds, odo_ok)
     return trace, loc
+
+
+def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str, reference: str) -> dict[str, Any]:
+    """odometry_* (the query's steps) and map_odometry_* (the reference chain) health keys; warns."""
+    from slam.pipeline.odometry import OdometryChain
+    from slam.pipeline.odometry_health import odometry_health, report_health
+
+    h = odometry_health(trace.odometry_ok, trace.odometry_steps(), source)
+    report_health(h, f"localization of {query}")
+    out = h.to_metrics()
+    chain_file = map_dir / "odometry.npz"
+    if chain_file.exists():
+        c = OdometryChain.load(chain_file)
+        hm = odometry_health(c.ok, c.rel, source)  # warned about when the map was built
+        out.update(hm.to_metrics("map_odometry_"))
+    return out
 
 
 def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: Path | None = None,
@@ -180,6 +206,7 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
     cfg.save(run_dir / "config.yaml")
     _, pos_label = _query_positions(cfg, query_ds)
     metrics, ev = evaluate_session(query, query_ds, smap, cfg, trace, loc, frames)
+    metrics.update(_odometry_health(trace, map_dir, cfg.slam.odometry.source, query, reference))
     metrics.update({
         "frames": frames,
         "seconds": round(loc_seconds, 3),

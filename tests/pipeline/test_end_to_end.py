@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from slam.pipeline import build_map, load_session_config, run_session
+from slam.pipeline import build_map, default_map_dir, load_session_config, run_session
 from slam.pipeline.presets import preset_for
 
 
@@ -57,5 +57,5 @@ def test_outputs_written(session):
 
 def test_map_resumes(session):
     _, cfg, root = session
-    again = build_map("synthetic-day", cfg, root / "maps" / "synthetic-day")
+    again = build_map("synthetic-day", cfg, default_map_dir(cfg, "synthetic-day"))
     assert again.stages_run == []  # every stage's marker matched: nothing recomputed
