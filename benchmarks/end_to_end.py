@@ -3,8 +3,14 @@
     python benchmarks/end_to_end.py --json                      # synthetic-night in synthetic-day
     python benchmarks/end_to_end.py --query synthetic-snow --method deepseqslam --json
     python benchmarks/end_to_end.py --frames 300 --json         # the short pair of the test suite
+    python benchmarks/end_to_end.py --grid --json               # night/snow/rain x every odometry source
 
-Prints one JSON object per run: the metrics.json keys that matter plus wall times. Targets (the
+Prints one JSON object per run: the metrics.json keys that matter plus wall times. ``--grid``
+runs one warm row per (condition, odometry source) on the day map (each source's map is built
+once, on its first row, and kept beside the others); targets there: reloc recall >= 0.9 at
+precision >= 0.99 (mono 0.7 at 0.95) and fused ATE <= 0.5 x odometry-only.
+
+Default mode (no ``--grid``), targets (the
 embedded default, 2 CPU cores): cold run within 180 s; fused ATE <= 0.5 x odometry-only ATE;
 relocalization recall >= 0.9 at precision >= 0.99 (a goal, reported, not asserted).
 """
@@ -24,10 +30,13 @@ sys.path.insert(0, str(REPO))
 KEYS = ("ate_rmse_m", "ate_rmse_odometry_only_m", "reloc_recall", "reloc_precision", "pr_auc",
         "time_to_first_reloc_frames", "frames", "seconds", "fps", "map_seconds", "total_seconds",
         "place_recognition", "odometry", "descriptor", "ds", "position_input", "relocalizations", "tracking_losses",
-        "map_tracking_constraints", "verified_matches")
+        "map_tracking_constraints", "verified_matches", "odometry_failed_share", "odometry_warning")
+CONDITIONS = ("night", "snow", "rain")
+SOURCES = ("stereo", "mono", "rgbd", "kiss-icp", "gps")
 
 
-def run(query: str, ref: str | None, method: str | None, frames: int | None, root: Path, label: str) -> dict:
+def run(query: str, ref: str | None, method: str | None, frames: int | None, root: Path, label: str,
+        odometry: str | None = None) -> dict:
     from slam.pipeline import load_session_config, run_session
     from slam.pipeline.presets import preset_for
 
@@ -37,10 +46,12 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
         over["place_recognition"] = {"method": method}
     if frames:
         over["session"] = {"dataset_options": {"frames": frames}}
+    if odometry:
+        over["odometry"] = {"source": odometry}
     cfg = load_session_config(None, over, preset, name)
     t0 = time.perf_counter()
     res = run_session(query, ref, cfg, output=root / f"run-{label}")
-    out = {"run": label, "query": query, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
+    out = {"run": label, "query": query, "odometry_source": odometry or cfg.slam.odometry.source, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
     out.update({k: res.metrics.get(k) for k in KEYS})
     a, b = out["ate_rmse_m"], out["ate_rmse_odometry_only_m"]
     out["fused_over_odometry"] = None if a is None or not b else round(a / b, 4)
@@ -53,13 +64,26 @@ def main() -> int:
     ap.add_argument("--map", default=None)
     ap.add_argument("--method", default=None, help="place recognition method (default: the preset's)")
     ap.add_argument("--frames", type=int, default=None, help="use only the first N frames of both traversals")
+    ap.add_argument("--odometry", default=None, help="odometry source (default: the preset's)")
+    ap.add_argument("--grid", action="store_true", help="one row per (condition, odometry source) on the day map")
+    ap.add_argument("--conditions", default=",".join(CONDITIONS), help="--grid: comma-separated query conditions")
+    ap.add_argument("--sources", default=",".join(SOURCES), help="--grid: comma-separated odometry sources")
+    ap.add_argument("--root", type=Path, default=None, help="results root to use and keep (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     args = ap.parse_args()
+
+    def show(r: dict) -> None:
+        print(json.dumps(r) if args.json else "\n".join(f"{k:>28}: {v}" for k, v in r.items()) + "\n", flush=True)
+
     with tempfile.TemporaryDirectory(prefix="e2e-bench-") as tmp:
-        root = Path(tmp)
+        root = args.root or Path(tmp)
+        if args.grid:
+            for src in args.sources.split(","):
+                for cond in args.conditions.split(","):
+                    show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}", src))
+            return 0
         for label in ("cold", "warm"):
-            r = run(args.query, args.map, args.method, args.frames, root, label)
-            print(json.dumps(r) if args.json else "\n".join(f"{k:>28}: {v}" for k, v in r.items()) + "\n", flush=True)
+            show(run(args.query, args.map, args.method, args.frames, root, label, args.odometry))
     return 0
 
 
