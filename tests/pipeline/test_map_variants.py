@@ -1,0 +1,27 @@
+"""Maps of one reference built with different odometry sources live side by side and are reused."""
+
+import pytest
+
+from slam.pipeline import build_map, default_map_dir, load_session_config
+from slam.pipeline.presets import preset_for
+
+
+@pytest.mark.timeout(300)
+def test_two_sources_maps_coexist_and_are_reused(tmp_path):
+    name, preset = preset_for("synthetic-day")
+
+    def cfg_for(source):
+        return load_session_config(None, {
+            "output": {"root": str(tmp_path)}, "odometry": {"source": source},
+            "session": {"dataset_options": {"frames": 24, "width": 128, "height": 96}}}, preset, name)
+
+    stereo, gps = cfg_for("stereo"), cfg_for("gps")
+    d_stereo, d_gps = default_map_dir(stereo, "synthetic-day"), default_map_dir(gps, "synthetic-day")
+    assert d_stereo != d_gps and d_stereo.parent == d_gps.parent == tmp_path / "maps" / "synthetic-day"
+    first = build_map("synthetic-day", stereo, d_stereo)
+    assert first.stages_run  # built
+    build_map("synthetic-day", gps, d_gps)
+    # switching back and forth rebuilds nothing and keeps both maps
+    assert build_map("synthetic-day", stereo, d_stereo).stages_run == []
+    assert build_map("synthetic-day", gps, d_gps).stages_run == []
+    assert (d_stereo / "odometry.npz").exists() and (d_gps / "odometry.npz").exists()
