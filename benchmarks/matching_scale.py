@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 
-METHODS = ("seqslam", "delta", "single", "deepseqslam")
+METHODS = ("seqslam", "delta", "diagonal", "single", "deepseqslam")
 FULL_ROUTE_FRAMES = 35_768
 
 
@@ -63,6 +63,11 @@ def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int
 
         params = {"block_rows": block_rows, "pca": pca}
         rec = DeltaDescriptors(ds=ds, **params)
+    elif method == "diagonal":
+        from loop_closure.diagonal import DiagonalMatch
+
+        params = {"block_rows": block_rows, "pca": pca}
+        rec = DiagonalMatch(ds=ds, **params)
     elif method == "single":
         from loop_closure.single import SingleFrame
 

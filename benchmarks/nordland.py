@@ -6,7 +6,7 @@
 One JSON object per line: method, ds, descriptor, positions, auc (recall over all queries),
 average_precision (sklearn over top-1 matches), recall_at_1, train_seconds, match_seconds, frames,
 tunnels. A match is correct within +-(ds + 10) frames (the paper's tolerance). Baselines
-(SeqSLAM, Delta, single-frame) ignore positions and report positions "none". The full route is
+(SeqSLAM, Delta, the diagonal match, single-frame) ignore positions and report positions "none". The full route is
 evaluated (tunnels and station stops included, as in the paper); ``--tunnels exclude`` also drops
 the dark (tunnel) query frames from the evaluation. Positions: ``gt`` is the per-frame GPS track
 (one frame is ~240 m of track, so it names the place by itself), ``gps:SIGMA`` adds noise,
@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO))
 
 DATA = REPO / ".." / "shared" / "data"
 ONNX = "onnx:" + str((DATA / "models" / "mobilenet_v1_imagenet_embedding.onnx").resolve())
-METHODS = ("deepseqslam", "seqslam", "delta", "single")
+METHODS = ("deepseqslam", "seqslam", "delta", "diagonal", "single")
 DARK = 20.0  # mean grey level below which a frame is a tunnel frame
 
 # The DeepSeqSLAM training recipe (see the module docstring of loop_closure.deepseqslam.recognizer

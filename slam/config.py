@@ -34,7 +34,7 @@ class DescriptorConfig:
 
 @dataclass
 class PlaceRecognitionConfig:
-    method: str = "deepseqslam"  # deepseqslam | seqslam | delta | single
+    method: str = "deepseqslam"  # deepseqslam | seqslam | delta | diagonal | single
     ds: int = 10
     positions: str = "odometry"  # gt | gps:SIGMA | odometry | none; never gt by default
     params: dict[str, Any] = field(default_factory=dict)

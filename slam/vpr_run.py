@@ -33,7 +33,7 @@ from slam.errors import ConfigError, DatasetError, EvaluationError
 
 log = logging.getLogger(__name__)
 
-METHODS = ("deepseqslam", "seqslam", "delta", "single")
+METHODS = ("deepseqslam", "seqslam", "delta", "diagonal", "single")
 SCORE_MATRIX_MAX_CELLS = 25_000_000  # above this the PNG shows the matches only (no (M, N) matrix)
 # Augmented reference copies for DeepSeqSLAM by descriptor kind: cheap for patchnorm and measured
 # +0.07 AUC at ds=2 on Nordland; ONNX on CPU is ~50 images/s, so none by default.
@@ -92,6 +92,10 @@ def build_recognizer(method: str, ds: int, position_frame: str | None, params: d
         from loop_closure.delta import DeltaDescriptors
 
         return DeltaDescriptors(ds=ds, **params)
+    if method == "diagonal":
+        from loop_closure.diagonal import DiagonalMatch
+
+        return DiagonalMatch(ds=ds, **params)
     if method == "single":
         from loop_closure.single import SingleFrame
 

@@ -72,7 +72,7 @@ def register(app: typer.Typer) -> None:
     def map_cmd(
         sequence: str = typer.Option(..., "--sequence", "-s", help="Reference traversal (name or LOADER:PATH)."),
         odometry: Optional[str] = typer.Option(None, "--odometry", help="Odometry source (stereo, mono, rgbd, kiss-icp, colmap, dataset, gps)."),
-        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | single."),
+        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | diagonal | single."),
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor (see `slam vpr --help`)."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
@@ -95,7 +95,7 @@ def register(app: typer.Typer) -> None:
         sequence: str = typer.Option(DEFAULT_QUERY, "--sequence", "-s", help="Query traversal (name or LOADER:PATH)."),
         map_ref: Optional[str] = typer.Option(None, "--map", "-m", help="Reference traversal of the map (default: the sequence's registered reference)."),
         odometry: Optional[str] = typer.Option(None, "--odometry", help="Odometry source (stereo, mono, rgbd, kiss-icp, colmap, dataset, gps)."),
-        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | single."),
+        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | diagonal | single."),
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),

@@ -18,6 +18,7 @@ RECOGNIZERS = {
     "single": "loop_closure.single:SingleFrame",
     "seqslam": "loop_closure.seqslam:SeqSLAM",
     "delta": "loop_closure.delta:DeltaDescriptors",
+    "diagonal": "loop_closure.diagonal:DiagonalMatch",
     "deepseqslam": "loop_closure.deepseqslam:DeepSeqSLAM",
 }
 
