@@ -35,6 +35,11 @@ class TrackingParams:
     reproj_px: float = 2.0  # RANSAC inlier threshold
     ransac_iterations: int = 100
     min_inliers: int = 25  # below: tracking lost (no confident pose from fewer)
+    # A PnP consensus of under this share of the tracks is a weak one: on the town at night those
+    # steps (a third of the tracks or fewer) were 0.6-1.8 m off where the others were < 0.3 m.
+    # Such a step is reported failed (the constant-velocity guess) and a keyframe starts at the
+    # frame, so tracking goes on from it without a reset (see docs/odometry.md).
+    min_inlier_ratio: float = 0.35
     min_init_points: int = 50  # 3-D points a keyframe needs
     kf_min_inliers: int = 300  # new keyframe when fewer inliers remain...
     kf_min_ratio: float = 0.6  # ... or fewer than this share of the keyframe's points
@@ -136,6 +141,8 @@ class PnpTracker:
                       min_inliers=self.p.min_inliers, depth_sigma=self._kf.depth_sigma[ok], min_sigma_px=self.p.min_sigma_px)
         if not r.ok:
             return self._lost(grey, r.message)
+        if len(r.inliers) < self.p.min_inlier_ratio * int(ok.sum()):
+            return self._weak(grey, tracked[ok][r.inliers], f"weak PnP consensus: {len(r.inliers)} inliers of {int(ok.sum())}")
         T_prev_curr = inverse_pose(self._T_kf_prev) @ r.T_ref_curr
         # Keep only the inlier tracks.
         keep = np.flatnonzero(ok)[r.inliers]
@@ -156,6 +163,16 @@ class PnpTracker:
         # this per-step information ignores (documented approximation).
         info = r.information * self.p.information_scale
         return OdometryStep(T_prev_curr, info, True, n, bool(make_kf), f"rms {r.rms_px:.2f} px")
+
+    def _weak(self, grey: np.ndarray, inlier_pts: np.ndarray, message: str) -> OdometryStep:
+        """A step not to be trusted: the guess goes out as a failed step, and a keyframe is made at
+        this frame from the inlier tracks plus new corners, so the next step tracks from here."""
+        step = self._fail(message)
+        if not self._make_keyframe(grey, inlier_pts):
+            self._kf = None
+        self._prev_grey = grey if self._kf is not None else None
+        step.keyframe = self._kf is not None
+        return step
 
     def _lost(self, grey: np.ndarray, message: str) -> OdometryStep:
         # Start a new keyframe right here so the next frame can track again.
