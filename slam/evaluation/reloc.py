@@ -10,7 +10,8 @@ frames of the session:
 - ``time_to_first_reloc_frames`` = index of the first frame that is claimed and correct (None if
   never).
 
-The main radius is 5 m / 10 deg; others (1 m/5 deg, 2 m/5 deg, 10 m/20 deg) are reported beside it.
+The main radius defaults to 5 m / 10 deg (a session passes its own, in the data's scale); others
+are reported beside it.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class RelocMetrics:
             "time_to_first_reloc_frames": self.time_to_first_reloc_frames,
             "time_to_first_claim_frames": self.time_to_first_claim_frames,
             "reloc_claimed_frames": self.claimed,
-            "reloc_radius": f"{DEFAULT_RADIUS[0]:g} m / {DEFAULT_RADIUS[1]:g} deg",
+            "reloc_radius": f"{self.radii[0].trans_m:g} m / {self.radii[0].rot_deg:g} deg",
         }
         out["reloc_at_radius"] = {r.key: {k: v for k, v in asdict(r).items()} for r in self.radii}
         return out

@@ -33,6 +33,7 @@ from slam.pipeline.odometry import OdometryChain
 from slam.pipeline.odometry_health import odometry_health, report_health
 from slam.pipeline.outputs import safe_name
 from slam.pipeline.recognition import make_descriptor
+from slam.pipeline.scale import SceneScale, load_scale, measure_scale, resolve_scale, save_scale
 from slam.pipeline.settings import EffectiveConfig, fallback_information
 from slam.pipeline.stages import StageStore, fingerprint
 from slam.pipeline.verify import Verifier
@@ -252,6 +253,18 @@ class MapBuilder:
         return model_dir
 
     # 6. save -----------------------------------------------------------------------------------
+    def scale(self, chain: OdometryChain) -> SceneScale:
+        """The reference's scene depth and frame spacing (``scale.json``, measured once per frame pass)."""
+        fp = fingerprint(self.fp_odo, "scale")
+        sc = load_scale(self.dir)
+        if sc is None or not self.stages.done("scale", fp):
+            sc = measure_scale(self.ds, chain.poses())
+            save_scale(self.dir, sc)
+            self.stages.mark("scale", fp)
+            log.info("%s: scene depth %.3f m (%s), frame spacing %.3f m", self.reference, sc.scene_depth_m,
+                     sc.depth_source, sc.place_spacing_m)
+        return sc
+
     def save(self, poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict]) -> None:
         from slam.pipeline.mapfile import save_session_map
 
@@ -266,6 +279,7 @@ class MapBuilder:
     def run(self) -> MapBuildResult:
         t0 = time.perf_counter()
         chain, D = self.frames()
+        self.cfg, _ = resolve_scale(self.cfg, self.scale(chain))
         loops = self.loops(chain, D)
         poses = self.graph(chain, loops)
         axes = planar_axes(poses[:, :3, 3])

@@ -68,8 +68,9 @@ class MatchHandling:
     def _min_span_m(self) -> float:
         """Agreeing matches must span at least the fit tolerance: a standing (or crawling) vehicle's
         matches to one place agree with any anchor (Nordland: 8 frames of the standing start
-        matched one wrong place within 4 m)."""
-        return max(2.0, self.s.consistency_m)
+        matched one wrong place within 4 m). The tolerance is in the data's scale: a fixed 2 m
+        floor held a kitchen's matches to a car's span and 7-Scenes never relocalized."""
+        return self.s.consistency_m
 
     def _support(self, T_map_session: np.ndarray, cands) -> list[_Candidate]:
         """The candidates of this session whose place the anchor explains (planar residual at most

@@ -40,6 +40,18 @@ class SessionEvaluation:
     checks: list[tuple[str, bool]] = field(default_factory=list)
 
 
+# Relocalization radii: the main one is the place tolerance (the data's scale) and 10 deg; beside
+# it the same at 0.2x / 0.4x (5 deg) and 2x (20 deg), and the car-scale 5 m / 10 deg, so the
+# town's numbers stay comparable with earlier releases.
+RELOC_ROT_DEG = 10.0
+
+
+def reloc_radii(tolerance_m: float) -> tuple[tuple[float, float], tuple[tuple[float, float], ...]]:
+    t = float(tolerance_m)
+    others = ((round(0.2 * t, 4), 5.0), (round(0.4 * t, 4), 5.0), (round(2 * t, 4), 20.0), (5.0, 10.0))
+    return (t, RELOC_ROT_DEG), tuple(r for r in others if r != (t, RELOC_ROT_DEG))
+
+
 def _frame_aligned(query: str, reference: str) -> bool:
     try:
         return resolve_spec(query).loader.name == "nordland" and resolve_spec(reference).loader.name == "nordland"
@@ -141,7 +153,7 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, lo
         claimed = trace.claimed
         on = np.linalg.norm(trace.online[:, :3, 3] - ev.gt_map[:, :3, 3], axis=1)
         m["ate_rmse_online_claimed_m"] = float(np.sqrt(np.mean(on[claimed] ** 2))) if claimed.any() else None
-        rl = evaluate_relocalization(trace.online, claimed, ev.gt_map)
+        rl = evaluate_relocalization(trace.online, claimed, ev.gt_map, *reloc_radii(cfg.session.place_tolerance_m))
         m.update(rl.to_json())
     else:
         m.update({"ate_rmse_m": None, "reloc_recall": None, "reloc_precision": None, "time_to_first_reloc_frames": None,

@@ -160,6 +160,21 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     return trace, loc
 
 
+def _session_scale(cfg: EffectiveConfig, smap) -> tuple[EffectiveConfig, dict[str, Any]]:
+    """``cfg`` with its metric gates derived from the map's measured scale (``scale.json``; measured
+    now for a map built before it existed), and what metrics.json records of it."""
+    from slam.pipeline.scale import load_scale, measure_scale, resolve_scale, save_scale
+
+    scale = load_scale(smap.dir)
+    if scale is None:
+        scale = measure_scale(smap.open_reference(cfg), smap.poses)
+        save_scale(smap.dir, scale)
+    cfg, derived = resolve_scale(cfg, scale)
+    if derived:
+        log.info("session gates derived from scene depth %.3f m (%s): %s", scale.scene_depth_m, scale.depth_source, derived)
+    return cfg, {**scale.to_json(), "derived": derived}
+
+
 def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str, reference: str) -> dict[str, Any]:
     """odometry_* (the query's steps) and map_odometry_* (the reference chain) health keys; warns."""
     from slam.pipeline.odometry import OdometryChain
@@ -191,6 +206,7 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
     map_dir = default_map_dir(cfg, reference)
     mres = build_map(reference, cfg, map_dir, data_root, progress)
     smap = load_session_map(map_dir, cfg)
+    cfg, scale_info = _session_scale(cfg, smap)
     t_map = time.perf_counter() - t_start
     # 3. descriptors of the query (cached), then the loop
     frames = len(query_ds) if cfg.session.max_frames is None else min(len(query_ds), cfg.session.max_frames)
@@ -207,6 +223,7 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
     _, pos_label = _query_positions(cfg, query_ds)
     metrics, ev = evaluate_session(query, query_ds, smap, cfg, trace, loc, frames)
     metrics.update(_odometry_health(trace, map_dir, cfg.slam.odometry.source, query, reference))
+    metrics["session_scale"] = scale_info
     metrics.update({
         "frames": frames,
         "seconds": round(loc_seconds, 3),

@@ -30,12 +30,13 @@ class SessionParams:
     augment_copies: int = 0
     # --- localization: gating of place matches -------------------------------------------------
     consistency_window: int = 8  # consecutive matches that must agree with odometry to (re)localize
-    consistency_m: float = 2.0  # rms residual of those matches after a rigid fit to odometry
+    # Metric settings left None are derived from the data's scale (slam.pipeline.scale.FACTORS)
+    consistency_m: float | None = None  # rms residual of those matches after a rigid fit to odometry
     # fewer consistent matches relocalize when the newest is geometrically verified (0: off)
     consistency_window_verified: int = 0
     # while tracking, a match is accepted when its place lies within max(gate_m, gate_sigmas x the
     # estimate's marginal position sigma) of the prediction: the gate widens with the drift
-    gate_m: float = 6.0
+    gate_m: float | None = None
     gate_sigmas: float = 3.0
     # the backend's own chi2 test on top (none | chi2); off by default: with the backend of
     # this checkout an incremental update after a chi2 flush can report an indeterminate system
@@ -44,7 +45,7 @@ class SessionParams:
     # a weak pose prior at the anchoring frame: position-only matches along a straight road leave
     # the roll about the road unobservable; this keeps the system well posed without pulling it
     anchor_prior_rot_sigma_rad: float = 0.3
-    anchor_prior_trans_sigma_m: float = 10.0
+    anchor_prior_trans_sigma_m: float | None = None
     # an unverified match says "the query is at reference place r": its position (backend's
     # place_position_sigma_m) and, as "pose", also roughly its heading (same route, same direction;
     # appearance changes with the viewing direction), which keeps the heading from drifting
@@ -58,23 +59,23 @@ class SessionParams:
     # also gated by the estimate)
     verification: dict[str, Any] = field(default_factory=dict)
     # a verified pose farther than this from its reference view is implausible for the same route
-    verify_max_offset_m: float = 5.0
+    verify_max_offset_m: float | None = None
     verify_max_angle_deg: float = 15.0
     # while tracking, a frame with no accepted match is verified against the map place nearest to
     # its predicted pose (when that lies within gate_m): the map tracks the pose when the place
     # recognizer or the odometry fail (0: off; n: at most every n-th frame)
     track_map_every: int = 0
-    verified_sigma_m: float = 0.5  # translation sigma of a verified relative-pose constraint
+    verified_sigma_m: float | None = None  # translation sigma of a verified relative-pose constraint
     verified_sigma_deg: float = 3.0
     # the system claims to be localized while tracking AND the marginal position sigma of the
     # current frame (iSAM2) is below this: during long odometry-only stretches it stops claiming
-    claim_sigma_m: float = 4.0
+    claim_sigma_m: float | None = None
     claim_sigma_deg: float = 180.0  # ... and the marginal heading sigma (deg) below this
     # --- tracking loss --------------------------------------------------------------------------
     lost_after_odometry_failures: int = 10  # consecutive failed odometry steps -> lost
     lost_after_rejections: int = 15  # consecutive self-consistent matches the estimate contradicts -> lost
-    lost_after_distance_m: float = 200.0  # travelled without any accepted constraint -> lost
-    lost_above_sigma_m: float = 50.0  # marginal position sigma above this -> lost
+    lost_after_distance_m: float | None = None  # travelled without any accepted constraint -> lost
+    lost_above_sigma_m: float | None = None  # marginal position sigma above this -> lost
     # the edge of a failed odometry step (the source's constant-velocity guess): the n-th failed
     # step in a row gets n x these sigmas, since the guess drifts with the vehicle's acceleration
     # and turn rate, so its error grows about linearly with n (measured on synthetic-night stereo:
@@ -88,7 +89,7 @@ class SessionParams:
     # / 0.28-0.30 s with 1, on the shared 2-core machine
     loop_threads: int | None = 1
     # --- evaluation -------------------------------------------------------------------------------
-    place_tolerance_m: float = 5.0  # a place match is correct when the frames' gt are this close
+    place_tolerance_m: float | None = None  # a place match is correct when the frames' gt are this close
     max_frames: int | None = None  # use only the first N query frames (quick looks)
     dataset_options: dict[str, Any] = field(default_factory=dict)  # passed to both datasets' loaders
     preset: str | None = None  # the named preset applied under the config file (slam.pipeline.presets)
