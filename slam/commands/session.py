@@ -15,8 +15,9 @@ DEFAULT_QUERY = "synthetic-night"
 _KEY_ROWS = (
     ("fused ATE RMSE, map frame [m]", "ate_rmse_m"),
     ("odometry-only ATE RMSE (se3) [m]", "ate_rmse_odometry_only_m"),
-    ("reloc recall (5 m, 10 deg)", "reloc_recall"),
-    ("reloc precision (5 m, 10 deg)", "reloc_precision"),
+    ("reloc radius (place tolerance, data's scale)", "reloc_radius"),
+    ("reloc recall", "reloc_recall"),
+    ("reloc precision", "reloc_precision"),
     ("time to first reloc [frames]", "time_to_first_reloc_frames"),
     ("place matches PR-AUC", "pr_auc"),
     ("odometry failed-step share", "odometry_failed_share"),

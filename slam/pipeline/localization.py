@@ -114,7 +114,9 @@ class Localizer(MatchHandling):
         self.cands: deque[_Candidate] = deque(maxlen=max(1, 2 * self.s.consistency_window))
         self.contra: deque[_Candidate] = deque(maxlen=max(1, 2 * self.s.consistency_window))
         # (k, T_map_session) implied by the recent verified matches while lost
-        self._vanchors: deque[tuple[int, np.ndarray]] = deque(maxlen=max(1, 2 * self.s.consistency_window_verified))
+        self._last_appearance: int | None = None  # frame of the last appearance-only constraint
+        self._vanchors: deque[tuple[int, np.ndarray]] = deque(
+            maxlen=max(1, 2 * self.s.consistency_window_verified, self.s.geometric_relocalization))
         self.odo_failures = 0
         self.rejections = 0
         self.dist_since_accept = 0.0

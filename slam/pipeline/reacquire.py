@@ -100,11 +100,26 @@ class MatchHandling:
                 best = (T, len(sup))
         return best
 
+    def _geometric_anchor(self, k: int) -> np.ndarray | None:
+        """T_map_session of the newest verified match when the last ``geometric_relocalization``
+        verified matches (within twice as many frames) all imply the same anchor, else None."""
+        G = self.s.geometric_relocalization
+        recent = [(j, T) for j, T in self._vanchors if k - j < 2 * G]
+        if G <= 0 or len(recent) < G:
+            return None
+        recent = recent[-G:]
+        T_new = recent[-1][1]
+        for _, T in recent[:-1]:
+            D = np.linalg.inv(T_new) @ T
+            if np.linalg.norm(D[:3, 3]) > self.s.consistency_m or np.degrees(rotation_angle(D)) > self.s.geometric_agreement_deg:
+                return None
+        return T_new
+
     def _try_relocalize(self, k: int, m: PlaceMatch, rec: PlaceMatchRecord) -> None:
         self.cands.append(_Candidate(k, m.ref_idx, m.score))
         fit = self._consistent(self.cands)
-        Wv = self.s.consistency_window_verified
-        verified = self._verify(k, m.ref_idx) if fit is not None or Wv > 0 else None
+        Wv, G = self.s.consistency_window_verified, self.s.geometric_relocalization
+        verified = self._verify(k, m.ref_idx) if fit is not None or Wv > 0 or G > 0 else None
         T_v = None
         if verified is not None:
             T_v = self.map_poses[m.ref_idx] @ np.linalg.inv(verified) @ np.linalg.inv(self.local[k])
@@ -115,6 +130,8 @@ class MatchHandling:
                 D = np.linalg.inv(T_anchor) @ T_v
                 if np.linalg.norm(D[:3, 3]) < self.s.gate_m and np.degrees(rotation_angle(D)) < 20.0:
                     T_anchor = T_v  # the verified pose is finer than the fit of place positions
+        elif (T_geo := self._geometric_anchor(k)) is not None:
+            T_anchor, how = T_geo, f"{G} verified matches with agreeing anchors"
         else:
             best = self._verified_anchor() if Wv > 0 else None
             if best is None:
@@ -147,7 +164,11 @@ class MatchHandling:
         if d > gate:
             self._contradicted(k, m, rec, f"gated: {d:.1f} m from the estimate")
             return
-        verified = self._verify(k, m.ref_idx) if self.stats.accepted % max(1, self.s.verify_every) == 0 else None
+        # verify where it decides something: on the cadence, and (auto) whenever an unverified
+        # match would add nothing; none: every match (geometry is all there is)
+        every = 1 if self.s.appearance_constraint == "none" else max(1, self.s.verify_every)
+        verified = self._verify(k, m.ref_idx) if self.stats.accepted % every == 0 or self._appearance_due(k) is False \
+            else None
         if not self._add_constraint(k, m.ref_idx, verified, m.score):
             self._contradicted(k, m, rec, "rejected by the chi2 gate")
             return
@@ -209,13 +230,18 @@ class MatchHandling:
         b, s = self.b, self.s
         info = self._verified_info()
         T = T_q_r
-        if T is None and s.appearance_constraint == "pose":
+        if T is None and (s.appearance_constraint == "none" or self._appearance_due(k) is False):
+            # an agreeing appearance match with no geometry: evidence for the state, not a factor
+            self.frames_since_accept = 0
+            return True
+        if T is None and s.appearance_constraint in ("pose", "auto"):
+            self._last_appearance = k
             T = np.eye(4)  # at the place, facing its way; loose in rotation, place_position_sigma_m in position
             info = np.diag([np.radians(s.appearance_rot_sigma_deg) ** -2] * 3 + [b.place_position_sigma_m**-2] * 3)
-        elif s.appearance_constraint not in ("pose", "position"):
+        elif s.appearance_constraint not in ("pose", "position", "none", "auto"):
             from slam.errors import ConfigError
 
-            raise ConfigError(f"session.appearance_constraint must be pose or position, got {s.appearance_constraint!r}")
+            raise ConfigError(f"session.appearance_constraint must be auto, pose, position or none, got {s.appearance_constraint!r}")
         c = PlaceConstraint(NodeKey(self.session, k), self._ensure_map_node(r), T, info,
                             b.place_position_sigma_m, RobustKernel(b.kernel), b.kernel_param, float(score))
         if self.graph.add_place_constraint(c):
@@ -224,6 +250,20 @@ class MatchHandling:
             self.stats.verified += int(T_q_r is not None)
             return True
         return False
+
+    def _appearance_due(self, k: int) -> bool | None:
+        """auto mode: may frame k add an appearance-only constraint? Two matches to the same
+        reference views share one error (the offset between the views), so an appearance
+        constraint counts as new evidence only once the camera has moved consistency_m (the data's
+        scale) since the last one: every frame for a car at 2.7 m / frame, every ~35 frames for a
+        handheld camera in a kitchen. None when the mode is not auto."""
+        if self.s.appearance_constraint != "auto":
+            return None
+        last = self._last_appearance
+        if last is None or last >= len(self.local) or self.session_of[last] != self.session:
+            return True
+        moved = float(np.linalg.norm(self.local[k][:3, 3] - self.local[last][:3, 3]))
+        return moved >= self.s.consistency_m
 
     def _verified_info(self) -> np.ndarray:
         s = self.s

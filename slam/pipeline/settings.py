@@ -34,6 +34,12 @@ class SessionParams:
     consistency_m: float | None = None  # rms residual of those matches after a rigid fit to odometry
     # fewer consistent matches relocalize when the newest is geometrically verified (0: off)
     consistency_window_verified: int = 0
+    # geometry decides where the sensor allows (depth / stereo: verified metric poses): this many
+    # verified matches in a row whose anchors agree (within consistency_m and
+    # geometric_agreement_deg) relocalize on their own, as ORB-SLAM3 / RTAB-Map do; 0: off. A
+    # handheld camera's matches span centimetres, never the span an appearance fit needs.
+    geometric_relocalization: int = 3
+    geometric_agreement_deg: float = 5.0
     # while tracking, a match is accepted when its place lies within max(gate_m, gate_sigmas x the
     # estimate's marginal position sigma) of the prediction: the gate widens with the drift
     gate_m: float | None = None
@@ -49,7 +55,13 @@ class SessionParams:
     # an unverified match says "the query is at reference place r": its position (backend's
     # place_position_sigma_m) and, as "pose", also roughly its heading (same route, same direction;
     # appearance changes with the viewing direction), which keeps the heading from drifting
-    appearance_constraint: str = "pose"  # pose | position
+    # none: only verified matches become constraints (agreeing unverified ones keep the session
+    # tracking): for a handheld camera, whose matched reference views lie ~0.6 m away in a
+    # kitchen, place-level constraints pull a 4 cm odometry off by decimetres (7-Scenes halves:
+    # fused ATE 0.36 m with pose, 0.08 m with none). auto: every match is verified, and an
+    # unverified one is a "pose" constraint only once the camera has moved consistency_m since the
+    # last one (their errors are the same offset between views until then; Localizer docs)
+    appearance_constraint: str = "auto"  # auto | pose | position | none
     appearance_rot_sigma_deg: float = 15.0
     verify_every: int = 5  # verify every n-th accepted match (each one loads the reference frame)
     verify: bool = True  # geometric verification where images and calibration allow

@@ -101,8 +101,9 @@ def test_consistent_anchor_finds_the_agreeing_subset():
 
 
 def test_a_verified_match_relocalizes_sooner_and_the_wrong_run_is_never_claimed():
-    slow, _ = run({"consistency_window": 16})
-    fast, loc = run({"consistency_window": 16, "consistency_window_verified": 6})
+    # the appearance + verified-window mechanism alone (geometric relocalization off)
+    slow, _ = run({"consistency_window": 16, "geometric_relocalization": 0})
+    fast, loc = run({"consistency_window": 16, "consistency_window_verified": 6, "geometric_relocalization": 0})
     for m in (slow, fast):
         assert m.reloc_precision == 1.0  # the 13 agreeing wrong matches never anchored the session
     assert fast.time_to_first_reloc_frames < slow.time_to_first_reloc_frames
@@ -110,6 +111,19 @@ def test_a_verified_match_relocalizes_sooner_and_the_wrong_run_is_never_claimed(
     assert loc.stats.relocalizations == 1
     # without a verifier the short window is not enough
     unverified, _ = run({"consistency_window": 16, "consistency_window_verified": 6}, verifier=False)
+    assert unverified.time_to_first_reloc_frames == slow.time_to_first_reloc_frames
+
+
+def test_agreeing_verified_poses_relocalize_on_their_own():
+    """Geometry decides where the sensor allows: 3 verified matches with agreeing anchors relocalize
+    without any appearance consistency window (the default), and never on the wrong run."""
+    slow, _ = run({"consistency_window": 16, "geometric_relocalization": 0})
+    geo, loc = run({"consistency_window": 16})
+    assert geo.reloc_precision == 1.0
+    assert geo.time_to_first_reloc_frames < slow.time_to_first_reloc_frames
+    assert any("verified matches with agreeing anchors" in e for e in loc.stats.events)
+    # no verifier, no geometry: the appearance window decides, as before
+    unverified, _ = run({"consistency_window": 16}, verifier=False)
     assert unverified.time_to_first_reloc_frames == slow.time_to_first_reloc_frames
 
 
@@ -122,3 +136,14 @@ def test_map_tracking_bridges_an_outage_of_recognizer_and_odometry():
     assert loc.stats.map_tracked >= 30
     assert on.reloc_precision == 1.0
     assert on.reloc_recall > off.reloc_recall + 0.1  # without it the growing sigma stops the claim
+
+
+def test_appearance_constraints_count_once_per_consistency_span():
+    """auto: an unverified match adds a factor only after the camera moved consistency_m since the
+    last one (their errors are one shared offset until then); pose adds one per match."""
+    base = {"consistency_window": 16, "consistency_m": 10.0, "verify_every": 1000}
+    pose, lp = run({**base, "appearance_constraint": "pose"})
+    auto, la = run({**base, "appearance_constraint": "auto"})
+    appearance = lambda loc: loc.stats.accepted - loc.stats.verified
+    assert appearance(la) < 0.5 * appearance(lp)  # 3 m a frame, 10 m between factors
+    assert auto.reloc_precision == 1.0 and auto.reloc_recall >= pose.reloc_recall - 0.05
