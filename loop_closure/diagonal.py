@@ -21,15 +21,7 @@ import logging
 import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
-from loop_closure.matching import (
-    DEFAULT_BLOCK_ROWS,
-    StreamingRecognizer,
-    TopKMatches,
-    collect_full,
-    collect_topk,
-    l2_normalize,
-    row_blocks,
-)
+from loop_closure.matching import DEFAULT_BLOCK_ROWS, StreamingRecognizer, l2_normalize, row_blocks
 from loop_closure.single import _as_2d
 
 log = logging.getLogger(__name__)
@@ -110,19 +102,6 @@ class DiagonalMatch(StreamingRecognizer):
             # for any block much taller than ds.
             lo = max(0, a - self.ds + 1)
             yield a, diagonal_means(q[lo:b] @ ref.T, self.ds, lo, (a, b))
-
-    def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
-        """Yield (row_start, scores (B, N) float32) of the query traversal (M, D), a block of rows at
-        a time (what ``loop_closure.route_filter`` consumes without holding (M, N))."""
-        return self._blocks(descriptors)
-
-    def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
-        """(M, D) query traversal -> scores (M, N) float32."""
-        return collect_full(self._blocks(descriptors), len(descriptors), len(self._require_fit()))
-
-    def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
-        """(M, D) query traversal -> the k best reference places per query frame, streamed in blocks."""
-        return collect_topk(self._blocks(descriptors), len(descriptors), k)
 
     def query(self, window: QueryWindow) -> PlaceMatch:
         """The best place for the newest frame of ``window`` (its last ds frames form the sequence;

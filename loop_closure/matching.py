@@ -197,6 +197,20 @@ class StreamingRecognizer:
             return self._proj.apply(q)
         return q
 
+    # Subclasses that stream their scores define ``_blocks(descriptors)`` -> (row_start, (B, N)).
+    def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
+        """Yield (row_start, scores (B, N) float32) of the query traversal (M, D), a block of rows at
+        a time (what ``loop_closure.route_filter`` consumes without holding (M, N))."""
+        return self._blocks(descriptors)
+
+    def match(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> np.ndarray:
+        """(M, D) query traversal -> scores (M, N) float32."""
+        return collect_full(self._blocks(descriptors), len(descriptors), len(self._require_fit()))
+
+    def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> "TopKMatches":
+        """(M, D) query traversal -> the k best reference places per query frame, streamed in blocks."""
+        return collect_topk(self._blocks(descriptors), len(descriptors), k)
+
     def query(self, window):
         """Match the newest frame of one window (its ds frames form the sequence)."""
         from loop_closure.base import PlaceMatch
