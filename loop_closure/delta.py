@@ -19,6 +19,7 @@ import logging
 import numpy as np
 
 from loop_closure.matching import (
+    _as_2d,
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
     TopKMatches,
@@ -28,7 +29,6 @@ from loop_closure.matching import (
     l2_normalize,
     row_blocks,
 )
-from loop_closure.single import _as_2d
 
 log = logging.getLogger(__name__)
 

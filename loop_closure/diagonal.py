@@ -21,8 +21,7 @@ import logging
 import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
-from loop_closure.matching import DEFAULT_BLOCK_ROWS, StreamingRecognizer, l2_normalize, row_blocks
-from loop_closure.single import _as_2d
+from loop_closure.matching import DEFAULT_BLOCK_ROWS, StreamingRecognizer, _as_2d, l2_normalize, row_blocks
 
 log = logging.getLogger(__name__)
 
@@ -86,13 +85,6 @@ class DiagonalMatch(StreamingRecognizer):
         """descriptors: (N, D) reference traversal, in order."""
         d = _as_2d(descriptors, "reference descriptors")
         self._ref = l2_normalize(self._fit_projection(d, self.pca))
-
-    def _normalized_query(self, descriptors: np.ndarray) -> np.ndarray:
-        ref = self._require_fit()
-        q = l2_normalize(self._project_query(_as_2d(descriptors, "query descriptors")))
-        if q.shape[1] != ref.shape[1]:
-            raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
-        return q
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()

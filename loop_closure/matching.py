@@ -33,6 +33,15 @@ class TopKMatches:
         return [PlaceMatch(i, int(j), float(c)) for i, (j, c) in enumerate(zip(self.idx[:, 0], self.confidence))]
 
 
+def _as_2d(x: np.ndarray, what: str) -> np.ndarray:
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[0] == 0:
+        raise ValueError(f"{what} must be a non-empty (N, D) array; got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"{what} contain NaN or inf")
+    return x
+
+
 def l2_normalize(x: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     """Rows of x (N, D) scaled to unit L2 norm, float32 (zero rows stay zero)."""
     x = np.asarray(x, dtype=np.float32)
@@ -195,6 +204,14 @@ class StreamingRecognizer:
         """Project query descriptors of the reference's raw dimension (already-projected pass through)."""
         if self._proj is not None and q.shape[1] == self._proj.mean.shape[0]:
             return self._proj.apply(q)
+        return q
+
+    def _normalized_query(self, descriptors: np.ndarray) -> np.ndarray:
+        """(M, D) query descriptors projected like the reference and L2-normalised (M, D')."""
+        ref = self._require_fit()
+        q = l2_normalize(self._project_query(_as_2d(descriptors, "query descriptors")))
+        if q.shape[1] != ref.shape[1]:
+            raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
         return q
 
     # Subclasses that stream their scores define ``_blocks(descriptors)`` -> (row_start, (B, N)).

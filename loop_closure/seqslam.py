@@ -35,6 +35,7 @@ import numpy as np
 
 from loop_closure.descriptors.openseqslam import openseqslam_patchnorm  # noqa: F401 (step 0, re-exported)
 from loop_closure.matching import (
+    _as_2d,
     StreamingRecognizer,
     DEFAULT_BLOCK_ROWS,
     TopKMatches,
@@ -45,7 +46,6 @@ from loop_closure.matching import (
     sequence_sums,
     topk_rows,
 )
-from loop_closure.single import _as_2d
 
 log = logging.getLogger(__name__)
 

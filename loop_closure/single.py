@@ -9,6 +9,7 @@ import numpy as np
 from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import (
     StreamingRecognizer,
+    _as_2d,
     DEFAULT_BLOCK_ROWS,
     TopKMatches,
     collect_full,
@@ -42,11 +43,7 @@ class SingleFrame(StreamingRecognizer):
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()
-        q = _as_2d(descriptors, "query descriptors")
-        q = self._project_query(q)
-        q = l2_normalize(q)
-        if q.shape[1] != ref.shape[1]:
-            raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
+        q = self._normalized_query(descriptors)
         return streamed_blocks(len(q), self.block_rows, lambda a, b: q[a:b] @ ref.T)
 
     def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
@@ -65,13 +62,3 @@ class SingleFrame(StreamingRecognizer):
     def query(self, window: QueryWindow) -> PlaceMatch:
         top = self.match_topk(window.descriptors[-1:], k=1)
         return PlaceMatch(window.query_idx, int(top.idx[0, 0]), float(top.confidence[0]))
-
-
-
-def _as_2d(x: np.ndarray, what: str) -> np.ndarray:
-    x = np.asarray(x)
-    if x.ndim != 2 or x.shape[0] == 0:
-        raise ValueError(f"{what} must be a non-empty (N, D) array; got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"{what} contain NaN or inf")
-    return x
