@@ -167,17 +167,18 @@ class PnpTracker:
     def _weak(self, grey: np.ndarray, inlier_pts: np.ndarray, message: str) -> OdometryStep:
         """A step not to be trusted: the guess goes out as a failed step, and a keyframe is made at
         this frame from the inlier tracks plus new corners, so the next step tracks from here."""
-        step = self._fail(message)
-        if not self._make_keyframe(grey, inlier_pts):
-            self._kf = None
-        self._prev_grey = grey if self._kf is not None else None
+        step = self._restart(grey, inlier_pts, message)
         step.keyframe = self._kf is not None
         return step
 
     def _lost(self, grey: np.ndarray, message: str) -> OdometryStep:
-        # Start a new keyframe right here so the next frame can track again.
-        if not self._make_keyframe(grey, np.zeros((0, 2), np.float32)):
+        return self._restart(grey, np.zeros((0, 2), np.float32), f"tracking lost: {message}")
+
+    def _restart(self, grey: np.ndarray, keep: np.ndarray, message: str) -> OdometryStep:
+        """A failed step, and a new keyframe right here (from ``keep`` (K, 2) tracks plus new
+        corners) so the next frame can track again."""
+        if not self._make_keyframe(grey, keep):
             self._kf = None
         self._prev_grey = grey if self._kf is not None else None
         self._T_kf_prev = np.eye(4)
-        return self._fail(f"tracking lost: {message}")
+        return self._fail(message)

@@ -167,8 +167,7 @@ class MatchHandling:
         # verify where it decides something: on the cadence, and (auto) whenever an unverified
         # match would add nothing; none: every match (geometry is all there is)
         every = 1 if self.s.appearance_constraint == "none" else max(1, self.s.verify_every)
-        verified = self._verify(k, m.ref_idx) if self.stats.accepted % every == 0 or self._appearance_due(k) is False \
-            else None
+        verified = self._verify(k, m.ref_idx) if self.stats.accepted % every == 0 or self._skip_appearance(k) else None
         if not self._add_constraint(k, m.ref_idx, verified, m.score):
             self._contradicted(k, m, rec, "rejected by the chi2 gate")
             return
@@ -230,7 +229,7 @@ class MatchHandling:
         b, s = self.b, self.s
         info = self._verified_info()
         T = T_q_r
-        if T is None and (s.appearance_constraint == "none" or self._appearance_due(k) is False):
+        if T is None and self._skip_appearance(k):
             # an agreeing appearance match with no geometry: evidence for the state, not a factor
             self.frames_since_accept = 0
             return True
@@ -251,19 +250,19 @@ class MatchHandling:
             return True
         return False
 
-    def _appearance_due(self, k: int) -> bool | None:
-        """auto mode: may frame k add an appearance-only constraint? Two matches to the same
-        reference views share one error (the offset between the views), so an appearance
-        constraint counts as new evidence only once the camera has moved consistency_m (the data's
-        scale) since the last one: every frame for a car at 2.7 m / frame, every ~35 frames for a
-        handheld camera in a kitchen. None when the mode is not auto."""
-        if self.s.appearance_constraint != "auto":
-            return None
+    def _skip_appearance(self, k: int) -> bool:
+        """Does an unverified match at frame k add no factor? Always with ``none``; with ``auto``
+        until the camera has moved consistency_m (the data's scale) since the last appearance
+        constraint: two matches to the same reference views share one error (the offset between
+        the views). Every frame for a car at 2.7 m / frame, every ~35 for a handheld camera in a
+        kitchen."""
+        mode = self.s.appearance_constraint
+        if mode != "auto":
+            return mode == "none"
         last = self._last_appearance
         if last is None or last >= len(self.local) or self.session_of[last] != self.session:
-            return True
-        moved = float(np.linalg.norm(self.local[k][:3, 3] - self.local[last][:3, 3]))
-        return moved >= self.s.consistency_m
+            return False
+        return float(np.linalg.norm(self.local[k][:3, 3] - self.local[last][:3, 3])) < self.s.consistency_m
 
     def _verified_info(self) -> np.ndarray:
         s = self.s

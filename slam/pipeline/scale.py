@@ -130,21 +130,21 @@ def load_scale(map_dir: Path) -> SceneScale | None:
         return None
 
 
-def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveConfig, dict[str, float]]:
-    """``cfg`` with every ``None`` metric setting of ``FACTORS`` derived from ``scale``, and those values."""
-    derived: dict[str, float] = {}
-    session, backend = {}, {}
-    for key, factor in FACTORS.items():
-        section, name = key.split(".")
-        obj = cfg.session if section == "session" else cfg.slam.backend
-        if getattr(obj, name) is None:
-            value = round(factor * scale.scene_depth_m, 4)
-            (session if section == "session" else backend)[name] = value
-            derived[key] = value
-    out = EffectiveConfig(replace(cfg.slam, backend=replace(cfg.slam.backend, **backend)), replace(cfg.session, **session))
-    return out, derived
+def _setting(cfg: EffectiveConfig, key: str) -> Any:
+    """The value of a FACTORS key (``session.x`` or ``backend.x``) in ``cfg``."""
+    section, name = key.split(".")
+    return getattr(cfg.session if section == "session" else cfg.slam.backend, name)
 
 
 def unresolved(cfg: EffectiveConfig) -> list[str]:
-    """The FACTORS settings still ``None`` in ``cfg`` (used before a scale is known: an error)."""
-    return [k for k in FACTORS if getattr(cfg.session if k.startswith("session.") else cfg.slam.backend, k.split(".")[1]) is None]
+    """The FACTORS settings still ``None`` in ``cfg`` (no scale applied yet)."""
+    return [k for k in FACTORS if _setting(cfg, k) is None]
+
+
+def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveConfig, dict[str, float]]:
+    """``cfg`` with every ``None`` metric setting of ``FACTORS`` derived from ``scale``, and those values."""
+    derived = {k: round(FACTORS[k] * scale.scene_depth_m, 4) for k in unresolved(cfg)}
+    session = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("session.")}
+    backend = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("backend.")}
+    out = EffectiveConfig(replace(cfg.slam, backend=replace(cfg.slam.backend, **backend)), replace(cfg.session, **session))
+    return out, derived
