@@ -33,7 +33,7 @@ from slam.pipeline.odometry import OdometryChain
 from slam.pipeline.odometry_health import odometry_health, report_health
 from slam.pipeline.outputs import safe_name
 from slam.pipeline.recognition import make_descriptor
-from slam.pipeline.scale import SceneScale, load_scale, measure_scale, resolve_scale, save_scale
+from slam.pipeline.scale import SceneScale, map_scale, resolve_scale
 from slam.pipeline.settings import EffectiveConfig, fallback_information
 from slam.pipeline.stages import StageStore, fingerprint
 from slam.pipeline.verify import Verifier
@@ -256,13 +256,10 @@ class MapBuilder:
     def scale(self, chain: OdometryChain) -> SceneScale:
         """The reference's scene depth and frame spacing (``scale.json``, measured once per frame pass)."""
         fp = fingerprint(self.fp_odo, "scale")
-        sc = load_scale(self.dir)
-        if sc is None or not self.stages.done("scale", fp):
-            sc = measure_scale(self.ds, chain.poses())
-            save_scale(self.dir, sc)
+        stale = not self.stages.done("scale", fp)
+        sc = map_scale(self.dir, lambda: self.ds, chain.poses(), remeasure=stale)
+        if stale:
             self.stages.mark("scale", fp)
-            log.info("%s: scene depth %.3f m (%s), frame spacing %.3f m", self.reference, sc.scene_depth_m,
-                     sc.depth_source, sc.place_spacing_m)
         return sc
 
     def save(self, poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict]) -> None:

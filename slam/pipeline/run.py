@@ -65,7 +65,7 @@ class LoopTrace:
     sigma: np.ndarray  # (M,) marginal position sigma of the online pose (inf while lost)
     state: list  # (M,) (state, backend session) per frame
     seconds: float
-    odometry_ok: np.ndarray | None = None  # (M,) bool: the source's own verdict on each step (frame 0: True)
+    odometry_ok: np.ndarray  # (M,) bool: the source's own verdict on each step (frame 0: True)
 
     def odometry_steps(self) -> np.ndarray:
         """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""
@@ -163,19 +163,16 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
 def _session_scale(cfg: EffectiveConfig, smap) -> tuple[EffectiveConfig, dict[str, Any]]:
     """``cfg`` with its metric gates derived from the map's measured scale (``scale.json``; measured
     now for a map built before it existed), and what metrics.json records of it."""
-    from slam.pipeline.scale import load_scale, measure_scale, resolve_scale, save_scale
+    from slam.pipeline.scale import map_scale, resolve_scale
 
-    scale = load_scale(smap.dir)
-    if scale is None:
-        scale = measure_scale(smap.open_reference(cfg), smap.poses)
-        save_scale(smap.dir, scale)
+    scale = map_scale(smap.dir, lambda: smap.open_reference(cfg), smap.poses)
     cfg, derived = resolve_scale(cfg, scale)
     if derived:
         log.info("session gates derived from scene depth %.3f m (%s): %s", scale.scene_depth_m, scale.depth_source, derived)
     return cfg, {**scale.to_json(), "derived": derived}
 
 
-def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str, reference: str) -> dict[str, Any]:
+def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str) -> dict[str, Any]:
     """odometry_* (the query's steps) and map_odometry_* (the reference chain) health keys; warns."""
     from slam.pipeline.odometry import OdometryChain
     from slam.pipeline.odometry_health import odometry_health, report_health
@@ -222,7 +219,7 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
     cfg.save(run_dir / "config.yaml")
     _, pos_label = _query_positions(cfg, query_ds)
     metrics, ev = evaluate_session(query, query_ds, smap, cfg, trace, loc, frames)
-    metrics.update(_odometry_health(trace, map_dir, cfg.slam.odometry.source, query, reference))
+    metrics.update(_odometry_health(trace, map_dir, cfg.slam.odometry.source, query))
     metrics["session_scale"] = scale_info
     metrics.update({
         "frames": frames,

@@ -141,6 +141,18 @@ def unresolved(cfg: EffectiveConfig) -> list[str]:
     return [k for k in FACTORS if _setting(cfg, k) is None]
 
 
+def map_scale(map_dir: Path, dataset_fn, poses: np.ndarray, remeasure: bool = False) -> SceneScale:
+    """The scale kept in ``map_dir`` (``scale.json``), measured from ``dataset_fn()`` and the
+    (N, 4, 4) ``poses`` and saved when it is missing or ``remeasure``."""
+    sc = None if remeasure else load_scale(map_dir)
+    if sc is None:
+        sc = measure_scale(dataset_fn(), poses)
+        save_scale(map_dir, sc)
+        log.info("%s: scene depth %.3f m (%s), frame spacing %.3f m", map_dir, sc.scene_depth_m, sc.depth_source,
+                 sc.place_spacing_m)
+    return sc
+
+
 def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveConfig, dict[str, float]]:
     """``cfg`` with every ``None`` metric setting of ``FACTORS`` derived from ``scale``, and those values."""
     derived = {k: round(FACTORS[k] * scale.scene_depth_m, 4) for k in unresolved(cfg)}

@@ -48,7 +48,7 @@ def test_session_reports_and_warns(tmp_path, caplog):
     trace = LoopTrace(np.arange(n, dtype=float), local, np.zeros(n, bool), local, [], np.full(n, np.inf), [], 0.0, ok)
     OdometryChain(np.arange(n, dtype=float), _steps(n), np.zeros((n, 6, 6)), np.ones(n, bool)).save(tmp_path / "odometry.npz")
     with caplog.at_level(logging.WARNING):
-        m = _odometry_health(trace, tmp_path, "stereo", "q", "r")
+        m = _odometry_health(trace, tmp_path, "stereo", "q")
     assert m["odometry_failed_share"] == 1.0 and m["odometry_frozen"]
     assert m["map_odometry_failed_share"] == 0.0 and not m["map_odometry_frozen"]
     assert any("never moved" in r.getMessage() for r in caplog.records)
