@@ -56,7 +56,8 @@ class FeatureParams:
 
 
 # Auto spacing: ``max_corners`` corners at this spacing would cover half the image; capped at 10 px,
-# the spacing measured best on 512 x 384 town frames and KITTI. At 256 x 192 it gives 5 px: with
+# the former fixed value, kept where it already worked (512 x 384 town frames, KITTI's 1226 x 370:
+# the rule gives 10 px there anyway, resp. 15 px). At 256 x 192 it gives 5 px: with
 # 10 px the snow and rain views kept ~60 corners with depth and stereo VO failed on half the steps
 # (at 5 px: 59-60 of 60 steps, see docs/odometry.md).
 MAX_AUTO_SPACING_PX = 10
