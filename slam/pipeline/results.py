@@ -41,15 +41,18 @@ class SessionEvaluation:
 
 
 # Relocalization radii: the main one is the place tolerance (the data's scale) and 10 deg; beside
-# it the same at 0.2x / 0.4x (5 deg) and 2x (20 deg), and the car-scale 5 m / 10 deg, so the
-# town's numbers stay comparable with earlier releases.
+# it the same at 0.2x / 0.4x (5 deg) and 2x (20 deg), and the fixed radii of earlier releases
+# (slam.evaluation.reloc: 5 m / 10 deg and OTHER_RADII), so their numbers stay comparable.
 RELOC_ROT_DEG = 10.0
 
 
 def reloc_radii(tolerance_m: float) -> tuple[tuple[float, float], tuple[tuple[float, float], ...]]:
+    from slam.evaluation.reloc import DEFAULT_RADIUS, OTHER_RADII
+
     t = float(tolerance_m)
-    others = ((round(0.2 * t, 4), 5.0), (round(0.4 * t, 4), 5.0), (round(2 * t, 4), 20.0), (5.0, 10.0))
-    return (t, RELOC_ROT_DEG), tuple(r for r in others if r != (t, RELOC_ROT_DEG))
+    main = (t, RELOC_ROT_DEG)
+    others = ((round(0.2 * t, 4), 5.0), (round(0.4 * t, 4), 5.0), (round(2 * t, 4), 20.0), DEFAULT_RADIUS, *OTHER_RADII)
+    return main, tuple(dict.fromkeys(r for r in others if r != main))
 
 
 def _frame_aligned(query: str, reference: str) -> bool:

@@ -52,3 +52,13 @@ def test_measured_from_an_indoor_rgbd_sequence():
     assert sc.depth_source == "depth image" and 1.0 < sc.scene_depth_m < 3.0  # a kitchen, not a street
     cfg, _ = resolve_scale(load_session_config(None), sc)
     assert cfg.session.consistency_m < 1.0 and cfg.session.gate_m < 2.0
+
+
+def test_reloc_radii_follow_the_tolerance_and_keep_the_fixed_ones():
+    from slam.pipeline.results import reloc_radii
+
+    main, others = reloc_radii(1.12)
+    assert main == (1.12, 10.0)
+    assert (0.224, 5.0) in others and (2.24, 20.0) in others
+    assert {(5.0, 10.0), (1.0, 5.0), (2.0, 5.0), (10.0, 20.0)} <= set(others)
+    assert reloc_radii(5.0) == ((5.0, 10.0), ((1.0, 5.0), (2.0, 5.0), (10.0, 20.0)))
