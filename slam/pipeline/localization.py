@@ -80,14 +80,14 @@ class Localizer(MatchHandling):
         from backend.graph import PoseGraph
         from backend.types import PoseGraphParams
 
-        from slam.pipeline.scale import DEPTH_PER_SPACING, SceneScale, place_spacing, resolve_scale, unresolved
+        from slam.pipeline.scale import DEPTH_PER_SPACING, NO_DEPTH, SceneScale, place_spacing, resolve_scale, unresolved
 
         self.map_poses = np.asarray(map_poses, dtype=np.float64)
         if unresolved(cfg):
             # No measured scale given (a bare Localizer): the map's own place spacing, as for a
             # reference without a depth sensor. run_session passes the map's measured scale.
             sp = place_spacing(self.map_poses)
-            cfg, derived = resolve_scale(cfg, SceneScale(DEPTH_PER_SPACING * sp, sp, "place spacing of the map"))
+            cfg, derived = resolve_scale(cfg, SceneScale(DEPTH_PER_SPACING * sp, sp, NO_DEPTH))
             log.info("session gates from the map's place spacing %.3f m: %s", sp, derived)
         self.cfg = cfg
         self.s = cfg.session

@@ -252,17 +252,17 @@ class MatchHandling:
 
     def _skip_appearance(self, k: int) -> bool:
         """Does an unverified match at frame k add no factor? Always with ``none``; with ``auto``
-        until the camera has moved consistency_m (the data's scale) since the last appearance
-        constraint: two matches to the same reference views share one error (the offset between
-        the views). Every frame for a car at 2.7 m / frame, every ~35 for a handheld camera in a
-        kitchen."""
+        until the camera has moved appearance_spacing_m (the data's scale) since the last
+        appearance constraint: until then the matches share one error (the offset between the
+        views). Every frame for a car at 2.7 m / frame and for Nordland's 240 m frames, every ~35
+        for a handheld camera in a kitchen."""
         mode = self.s.appearance_constraint
         if mode != "auto":
             return mode == "none"
         last = self._last_appearance
         if last is None or last >= len(self.local) or self.session_of[last] != self.session:
             return False
-        return float(np.linalg.norm(self.local[k][:3, 3] - self.local[last][:3, 3])) < self.s.consistency_m
+        return float(np.linalg.norm(self.local[k][:3, 3] - self.local[last][:3, 3])) < self.s.appearance_spacing_m
 
     def _verified_info(self) -> np.ndarray:
         s = self.s

@@ -49,7 +49,15 @@ FACTORS: dict[str, float] = {
     "session.lost_after_distance_m": 25.0,  # 200 m: travelled without an accepted constraint
     "session.verified_sigma_m": 0.06,  # 0.5 m: translation sigma of a verified relative pose
     "backend.place_position_sigma_m": 0.6,  # 5 m: position sigma of an appearance-only match
+    # travel between two appearance-only constraints (their errors are one offset between views
+    # until the camera has moved about this far); 2 m in the town, below its 2.7 m frame spacing
+    "session.appearance_spacing_m": 0.25,
 }
+# Derived only from a measured depth; 0 (every match) when the depth is a guess from the spacing:
+# on Nordland (no depth) 0.25 x the guessed 720 m skipped matches of the slow stretches, which
+# are 240 m apart and independent, and reloc recall at 5 m fell from 0.487 to 0.457.
+NEEDS_MEASURED_DEPTH = frozenset({"session.appearance_spacing_m"})
+NO_DEPTH = "place spacing (no depth sensor)"
 
 
 @dataclass(frozen=True)
@@ -59,6 +67,11 @@ class SceneScale:
     scene_depth_m: float
     place_spacing_m: float
     depth_source: str  # depth image | lidar | stereo | place spacing (no depth sensor)
+
+    @property
+    def measured_depth(self) -> bool:
+        """False when the depth is the DEPTH_PER_SPACING guess (no depth sensor)."""
+        return self.depth_source in ("depth image", "lidar", "stereo")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -112,7 +125,7 @@ def measure_scale(dataset, chain_poses: np.ndarray) -> SceneScale:
         return SceneScale(float(np.median(depths)), spacing, source)
     if not np.isfinite(spacing):
         raise ValueError("the reference neither measures depth nor moves: no scale to derive the gates from")
-    return SceneScale(DEPTH_PER_SPACING * spacing, spacing, "place spacing (no depth sensor)")
+    return SceneScale(DEPTH_PER_SPACING * spacing, spacing, NO_DEPTH)
 
 
 def save_scale(map_dir: Path, scale: SceneScale) -> None:
@@ -155,7 +168,9 @@ def map_scale(map_dir: Path, dataset_fn, poses: np.ndarray, remeasure: bool = Fa
 
 def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveConfig, dict[str, float]]:
     """``cfg`` with every ``None`` metric setting of ``FACTORS`` derived from ``scale``, and those values."""
-    derived = {k: round(FACTORS[k] * scale.scene_depth_m, 4) for k in unresolved(cfg)}
+    guessed = not scale.measured_depth
+    derived = {k: 0.0 if guessed and k in NEEDS_MEASURED_DEPTH else round(FACTORS[k] * scale.scene_depth_m, 4)
+               for k in unresolved(cfg)}
     session = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("session.")}
     backend = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("backend.")}
     out = EffectiveConfig(replace(cfg.slam, backend=replace(cfg.slam.backend, **backend)), replace(cfg.session, **session))

@@ -58,10 +58,10 @@ class SessionParams:
     # none: only verified matches become constraints (agreeing unverified ones keep the session
     # tracking): for a handheld camera, whose matched reference views lie ~0.6 m away in a
     # kitchen, place-level constraints pull a 4 cm odometry off by decimetres (7-Scenes halves:
-    # fused ATE 0.36 m with pose, 0.08 m with none). auto: every match is verified, and an
-    # unverified one is a "pose" constraint only once the camera has moved consistency_m since the
-    # last one (their errors are the same offset between views until then; reacquire._skip_appearance)
+    # fused ATE 0.36 m with pose, 0.08 m with none). auto: an unverified match is a "pose"
+    # constraint only once the camera has moved appearance_spacing_m since the last one (their errors are the same offset between views until then; reacquire._skip_appearance)
     appearance_constraint: str = "auto"  # auto | pose | position | none
+    appearance_spacing_m: float | None = None  # auto: travel between appearance-only constraints
     appearance_rot_sigma_deg: float = 15.0
     verify_every: int = 5  # verify every n-th accepted match (each one loads the reference frame)
     verify: bool = True  # geometric verification where images and calibration allow

@@ -139,9 +139,9 @@ def test_map_tracking_bridges_an_outage_of_recognizer_and_odometry():
 
 
 def test_appearance_constraints_count_once_per_consistency_span():
-    """auto: an unverified match adds a factor only after the camera moved consistency_m since the
-    last one (their errors are one shared offset until then); pose adds one per match."""
-    base = {"consistency_window": 16, "consistency_m": 10.0, "verify_every": 1000}
+    """auto: an unverified match adds a factor only after the camera moved appearance_spacing_m
+    since the last one (their errors are one shared offset until then); pose adds one per match."""
+    base = {"consistency_window": 16, "appearance_spacing_m": 10.0, "verify_every": 1000}
     pose, lp = run({**base, "appearance_constraint": "pose"})
     auto, la = run({**base, "appearance_constraint": "auto"})
     appearance = lambda loc: loc.stats.accepted - loc.stats.verified

@@ -25,6 +25,13 @@ def test_same_config_different_scales_give_different_gates():
     assert kitchen.session.place_tolerance_m < 1.2 and kitchen.slam.backend.place_position_sigma_m < 1.2
 
 
+def test_without_measured_depth_no_match_is_skipped():
+    from slam.pipeline.scale import NO_DEPTH
+
+    cfg, derived = resolve_scale(load_session_config(None), SceneScale(720.0, 240.0, NO_DEPTH))
+    assert cfg.session.appearance_spacing_m == 0.0 and cfg.session.gate_m == pytest.approx(540.0)
+
+
 def test_explicit_values_win():
     cfg = load_session_config(None, {"session": {"gate_m": 42.0}, "backend": {"place_position_sigma_m": 7.0}})
     out, derived = resolve_scale(cfg, SceneScale(1.0, 0.1, "depth image"))
