@@ -36,7 +36,7 @@ SOURCES = ("stereo", "mono", "rgbd", "kiss-icp", "gps")
 
 
 def run(query: str, ref: str | None, method: str | None, frames: int | None, root: Path, label: str,
-        odometry: str | None = None) -> dict:
+        odometry: str | None = None, seed: int | None = None) -> dict:
     from slam.pipeline import load_session_config, run_session
     from slam.pipeline.presets import preset_for
 
@@ -44,14 +44,15 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
     over: dict = {"output": {"root": str(root), "plots": False, "report": False}}
     if method:
         over["place_recognition"] = {"method": method}
-    if frames:
-        over["session"] = {"dataset_options": {"frames": frames}}
+    opts = {k: v for k, v in (("frames", frames), ("seed", seed)) if v is not None}
+    if opts:  # seed: another town (same route rules, other streets), for numbers nothing was tuned on
+        over["session"] = {"dataset_options": opts}
     if odometry:
         over["odometry"] = {"source": odometry}
     cfg = load_session_config(None, over, preset, name)
     t0 = time.perf_counter()
     res = run_session(query, ref, cfg, output=root / f"run-{label}")
-    out = {"run": label, "query": query, "odometry_source": odometry or cfg.slam.odometry.source, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
+    out = {"run": label, "query": query, "seed": seed, "odometry_source": odometry or cfg.slam.odometry.source, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
     out.update({k: res.metrics.get(k) for k in KEYS})
     a, b = out["ate_rmse_m"], out["ate_rmse_odometry_only_m"]
     out["fused_over_odometry"] = None if a is None or not b else round(a / b, 4)
@@ -68,6 +69,7 @@ def main() -> int:
     ap.add_argument("--grid", action="store_true", help="one row per (condition, odometry source) on the day map")
     ap.add_argument("--conditions", default=",".join(CONDITIONS), help="--grid: comma-separated query conditions")
     ap.add_argument("--sources", default=",".join(SOURCES), help="--grid: comma-separated odometry sources")
+    ap.add_argument("--seed", type=int, default=None, help="town seed of both traversals (default: the dataset's 0)")
     ap.add_argument("--root", type=Path, default=None, help="results root to use and keep (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     args = ap.parse_args()
@@ -80,10 +82,10 @@ def main() -> int:
         if args.grid:
             for src in args.sources.split(","):
                 for cond in args.conditions.split(","):
-                    show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}", src))
+                    show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}", src, args.seed))
             return 0
         for label in ("cold", "warm"):
-            show(run(args.query, args.map, args.method, args.frames, root, label, args.odometry))
+            show(run(args.query, args.map, args.method, args.frames, root, label, args.odometry, args.seed))
     return 0
 
 
