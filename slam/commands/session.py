@@ -77,7 +77,7 @@ def register(app: typer.Typer) -> None:
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor (see `slam vpr --help`)."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
-        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Map folder (default <results>/maps/<sequence>/<odometry>__<descriptor>__<recognizer>)."),
+        output: Optional[Path] = typer.Option(None, "--output", "-o", help="Map folder (default <results>/maps/<sequence>/<odometry>__<descriptor>__<recognizer>__<loader options>)."),
         data_root: Optional[Path] = DataRootOption,
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
     ) -> None:

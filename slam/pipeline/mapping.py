@@ -53,20 +53,22 @@ class MapBuildResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-def map_variant(cfg: EffectiveConfig) -> str:
+def map_variant(cfg: EffectiveConfig, reference: str) -> str:
     """The map folder's name under its reference: what a whole map depends on, readable.
 
-    Odometry source, descriptor (name + parameter fingerprint) and recognizer: a run with another
-    of these builds its own map beside the others instead of rebuilding (and so destroying) the one
-    map of the reference. Finer settings (gates, training) are stage fingerprints inside a folder.
+    Odometry source, descriptor (name + parameter fingerprint), recognizer and the loader options
+    (render size, town seed: their fingerprint): a run with another of these builds its own map
+    beside the others instead of rebuilding (and so destroying) the one map of the reference.
+    Finer settings (gates, training) are stage fingerprints inside a folder.
     """
     c = cfg.slam
-    return safe_name(f"{c.odometry.source}__{descriptor_key(cfg)}__{c.place_recognition.method}")
+    opts = fingerprint(dataset_options(reference, cfg))[:8]
+    return safe_name(f"{c.odometry.source}__{descriptor_key(cfg)}__{c.place_recognition.method}__{opts}")
 
 
 def default_map_dir(cfg: EffectiveConfig, reference: str) -> Path:
     """``<results>/maps/<reference>/<variant>`` (see ``map_variant``)."""
-    return Path(cfg.slam.output.root) / "maps" / safe_name(reference) / map_variant(cfg)
+    return Path(cfg.slam.output.root) / "maps" / safe_name(reference) / map_variant(cfg, reference)
 
 
 def descriptor_key(cfg: EffectiveConfig) -> str:

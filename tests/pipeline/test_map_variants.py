@@ -18,6 +18,9 @@ def test_two_sources_maps_coexist_and_are_reused(tmp_path):
     stereo, gps = cfg_for("stereo"), cfg_for("gps")
     d_stereo, d_gps = default_map_dir(stereo, "synthetic-day"), default_map_dir(gps, "synthetic-day")
     assert d_stereo != d_gps and d_stereo.parent == d_gps.parent == tmp_path / "maps" / "synthetic-day"
+    other_town = load_session_config(None, {"output": {"root": str(tmp_path)}, "session": {"dataset_options": {
+        "frames": 24, "width": 128, "height": 96, "seed": 1}}}, preset, name)
+    assert default_map_dir(other_town, "synthetic-day") not in (d_stereo, d_gps)  # another town, another map
     first = build_map("synthetic-day", stereo, d_stereo)
     assert first.stages_run  # built
     build_map("synthetic-day", gps, d_gps)
