@@ -21,7 +21,8 @@ import logging
 import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
-from loop_closure.matching import DEFAULT_BLOCK_ROWS, StreamingRecognizer, _as_2d, l2_normalize, row_blocks
+from loop_closure.matching import DEFAULT_BLOCK_ROWS, row_blocks
+from loop_closure.single import SingleFrame
 
 log = logging.getLogger(__name__)
 
@@ -60,13 +61,14 @@ def diagonal_means(similarity: np.ndarray, ds: int, first_row: int = 0, out_rows
     return acc
 
 
-class DiagonalMatch(StreamingRecognizer):
+class DiagonalMatch(SingleFrame):
     """Velocity-1 diagonal sequence match of cosine similarities (positions are ignored).
 
     ds: sequence length (frames ending at the query); block_rows: query rows scored at once;
     pca: reduce descriptors to this many principal axes of the reference first (faster).
     Scores: mean cosine similarity along the diagonal (see the module doc), higher is better;
-    the confidence of a top-1 match is its score.
+    the confidence of a top-1 match is its score. Fitted like single-frame retrieval (its
+    similarities are what the diagonal averages).
     """
 
     name = "diagonal"
@@ -80,11 +82,6 @@ class DiagonalMatch(StreamingRecognizer):
         self.block_rows = int(block_rows)
         self.pca = pca
         self._ref: np.ndarray | None = None
-
-    def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
-        """descriptors: (N, D) reference traversal, in order."""
-        d = _as_2d(descriptors, "reference descriptors")
-        self._ref = l2_normalize(self._fit_projection(d, self.pca))
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()
