@@ -2,13 +2,16 @@
 
 Steps: open both sequences, compute (or read cached) descriptors, build the position input,
 fit the recognizer on the reference, match the query (top-k, streamed), decide correctness from
-the ground truth, write ``metrics.json``, ``matches.csv``, ``pr_curve.png``, ``score_matrix.png``
-and the effective ``vpr_config.yaml``.
+the ground truth, write ``metrics.json``, ``matches.csv`` (the top ``top_k`` per query),
+``pr_curve.png``, ``score_matrix.png`` and the effective ``vpr_config.yaml``.
 
-Ground truth: frame-aligned datasets of equal length (``frame_aligned`` attribute, e.g. Nordland)
-use true reference index = query index; otherwise both need positions (gt poses or GPS) and the
-true reference index is the query's nearest reference position. A match is correct within
-``tolerance`` frames of it (default ds + 10, the paper's), or within ``max_distance_m`` metres.
+Ground truth (slam.vpr_truth): a ``ground_truth`` file (VPR-Bench .npy, tutorial .npz, csv
+pairs); else frame-aligned datasets of equal length (``frame_aligned``, e.g. Nordland: true
+reference index = query index); else positions (gt poses or GPS) in both (the query's nearest
+reference position). With an index, a match is correct within ``tolerance`` frames of it
+(default ds + 10, the paper's), or within ``max_distance_m`` metres. Without any truth (anyone's
+image folders) the run writes the matches and the score matrix, and ``metrics.json`` says
+``"ground_truth": "none"`` with no accuracy numbers.
 
 ``--positions odometry:map``: the method's score rows go through ``loop_closure.route_filter``
 along the reference route (the reference's map positions), driven by the query's odometry step
@@ -29,7 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from slam.errors import ConfigError, DatasetError, EvaluationError
+from slam.errors import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +61,9 @@ class VprOptions:
     tolerance: int | None = None  # frames; None: ds + 10
     max_distance_m: float | None = None  # if set, correct = within this distance (needs positions)
     frames: int | None = None  # use only the first N frames of each traversal
-    k: int = 10
+    k: int = 10  # matches kept per query for recall@N (at least top_k)
+    top_k: int = 5  # matches per query written to matches.csv
+    ground_truth: str | None = None  # truth file (slam.evaluation.ground_truth); None: frames / positions
     plots: bool = True
     seed: int = 0
     augment: int | None = None  # DeepSeqSLAM: augmented reference copies; None: --param augment, else default_augment
@@ -66,15 +71,16 @@ class VprOptions:
 
 @dataclass
 class VprResult:
-    """metrics: what metrics.json holds; output: the folder; idx/scores: (M, k) top-k matches;
-    confidence: (M,); gt_idx: (M,) true reference index (-1 unknown); correct: (M, k) bool."""
+    """metrics: what metrics.json holds; output: the folder; idx: (M, k) top-k matches;
+    confidence: (M,); gt_idx: (M,) true reference index (-1 unknown); correct: (M, k) bool, None
+    without ground truth."""
 
     metrics: dict[str, Any]
     output: Path
     idx: np.ndarray
     confidence: np.ndarray
     gt_idx: np.ndarray
-    correct: np.ndarray
+    correct: np.ndarray | None
 
 
 def default_cache_dir() -> Path:
@@ -161,27 +167,6 @@ def traversal_descriptors(dataset, spec: str, opts: VprOptions, n: int, progress
                                progress=progress)
 
 
-def ground_truth(ref, query, n_ref: int, n_query: int, opts: VprOptions) -> tuple[np.ndarray, str, np.ndarray | None, np.ndarray | None]:
-    """True reference index per query frame (M,), how it was found, and the xy used (or None)."""
-    from slam.evaluation.place import gt_index_from_positions
-    from slam.positions import dataset_xy
-
-    aligned = getattr(ref, "frame_aligned", False) and getattr(query, "frame_aligned", False)
-    if aligned and len(ref) == len(query):
-        xy = (None, None)
-        if opts.max_distance_m is not None:
-            xy = (dataset_xy(ref)[:n_ref], dataset_xy(query)[:n_query])
-        gt = np.arange(n_query, dtype=np.int64)
-        gt[gt >= n_ref] = -1
-        return gt, "frame-aligned (true reference index = query index)", xy[0], xy[1]
-    try:
-        rxy, qxy = dataset_xy(ref)[:n_ref], dataset_xy(query)[:n_query]
-    except DatasetError as exc:
-        raise EvaluationError(f"no ground truth to evaluate {opts.query} against {opts.reference}: the datasets "
-                              f"are not frame-aligned and have no positions ({exc})") from None
-    return gt_index_from_positions(qxy, rxy), "nearest reference ground-truth position", rxy, qxy
-
-
 def _positions(mode: str, dataset, n: int, seed: int):
     from slam.positions import make_positions
 
@@ -201,7 +186,7 @@ def _route_filtered(rec, ref, n_ref: int, d_q: np.ndarray, q_odometry: np.ndarra
         raise DatasetError(f"--positions odometry:map needs the reference's map positions (gt poses or GPS): {exc}") from None
     cfg = RouteFilterConfig()
     rf = RouteFilter(route_xy, cfg)
-    return rf.run(score_blocks(rec, d_q, q_odometry), step_distances(q_odometry), k=opts.k), {
+    return rf.run(score_blocks(rec, d_q, q_odometry), step_distances(q_odometry), k=max(opts.k, opts.top_k)), {
         **asdict(cfg), "route_length_m": round(float(rf.s[-1]), 1),
         "input": "query odometry step distances along the reference route; reference map positions"}
 
@@ -209,13 +194,16 @@ def _route_filtered(rec, ref, n_ref: int, d_q: np.ndarray, q_odometry: np.ndarra
 def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None = None) -> VprResult:
     """Run one place-recognition experiment; see the module docstring. progress(stage, done, total)."""
     from slam.datasets.registry import open_sequence
-    from slam.evaluation.place import correct_by_distance, correct_by_frames, place_metrics, tolerance_frames
+    from slam.evaluation.place import place_metrics, tolerance_frames
     from slam.fileio import atomic_write_json, atomic_write_text
+    from slam.vpr_truth import select_truth
 
     if opts.method not in METHODS:
         raise ConfigError(f"unknown method {opts.method!r}; choose from {', '.join(METHODS)}")
     if opts.ds < 1:
         raise ConfigError(f"--ds must be >= 1, got {opts.ds}")
+    if opts.top_k < 1:
+        raise ConfigError(f"--top-k must be >= 1, got {opts.top_k}")
     ref = open_sequence(opts.reference, opts.data_root)
     query = open_sequence(opts.query, opts.data_root)
     n_ref = len(ref) if opts.frames is None else min(len(ref), opts.frames)
@@ -224,7 +212,7 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
         raise DatasetError(f"too few frames: reference {n_ref}, query {n_q}")
     ds = 1 if opts.method == "single" else opts.ds
     tol = tolerance_frames(ds) if opts.tolerance is None else int(opts.tolerance)
-    gt_idx, gt_how, rxy, qxy = ground_truth(ref, query, n_ref, n_q, opts)
+    truth = select_truth(ref, query, n_ref, n_q, opts.ground_truth, opts.tolerance, opts.max_distance_m)
 
     def prog(stage):
         return None if progress is None else (lambda done, total: progress(stage, done, total))
@@ -253,32 +241,34 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     if p_q.route:
         top, route = _route_filtered(rec, ref, n_ref, d_q, p_q.positions, opts)
     else:
-        top = rec.match_topk(d_q, p_q.positions, k=opts.k)
+        top = rec.match_topk(d_q, p_q.positions, k=max(opts.k, opts.top_k))
     match_s = time.perf_counter() - t0
-    if opts.max_distance_m is not None:
-        if rxy is None or qxy is None:
-            raise EvaluationError("--max-distance needs positions in both traversals")
-        correct = correct_by_distance(top.idx, qxy, rxy, opts.max_distance_m)
+    correct = truth.correct(top.idx, tol, opts.max_distance_m)
+    metrics: dict[str, Any] = {}
+    m = None
+    if correct is not None:
+        m = place_metrics(correct, top.confidence, tol)
+        metrics.update(m.to_json())
+        metrics.update({"auc_convention": "recall = correct accepted / all queries",
+                        "average_precision_convention": "sklearn average_precision_score over top-1 matches"})
+        if truth.table is not None:  # the file decided, not a frame tolerance
+            metrics.update(tolerance_frames=None, queries_without_truth=truth.table.queries_without_truth())
     else:
-        correct = correct_by_frames(top.idx, gt_idx, tol)
-    m = place_metrics(correct, top.confidence, tol)
-    metrics = {
-        **m.to_json(),
+        metrics.update(frames=n_q, ground_truth_note=truth.note)
+    metrics.update({
         "match_seconds": match_s, "train_seconds": train_s, "method": opts.method, "ds": ds,
         "descriptor": opts.descriptor, "positions": p_ref.label, "reference": opts.reference, "query": opts.query,
-        "reference_frames": n_ref, "ground_truth": gt_how,
+        "reference_frames": n_ref, "ground_truth": truth.label, "top_k": min(opts.top_k, top.idx.shape[1]),
         "max_distance_m": opts.max_distance_m,
         "augmented_copies": 0 if fit_kw.get("augmented") is None else len(fit_kw["augmented"]),
-        "auc_convention": "recall = correct accepted / all queries",
-        "average_precision_convention": "sklearn average_precision_score over top-1 matches",
-    }
+    })
     if route is not None:
         metrics["route_filter"] = route
     out = Path(opts.output) if opts.output else Path("results") / _slug(opts.query) / (
         f"vpr-{opts.method}-ds{ds}-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "metrics.json", metrics)
-    atomic_write_text(out / "matches.csv", _matches_csv(top.idx[:, 0], top.confidence, correct[:, 0]))
+    atomic_write_text(out / "matches.csv", matches_csv(top, correct, opts.top_k))
     import yaml
 
     atomic_write_text(out / "vpr_config.yaml", yaml.safe_dump(asdict(opts), sort_keys=False))
@@ -286,23 +276,34 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
         from slam.evaluation.place import pr_curve
         from slam.evaluation.place_plots import plot_pr_curve, plot_score_matrix
 
-        curve = pr_curve(top.confidence, correct[:, 0])
         title = f"{opts.method} ds={ds} {opts.descriptor} positions={p_ref.label}"
-        plot_pr_curve(out / "pr_curve.png", curve, f"{title}: AUC {m.auc:.3f}")
+        if m is not None:
+            plot_pr_curve(out / "pr_curve.png", pr_curve(top.confidence, correct[:, 0]), f"{title}: AUC {m.auc:.3f}")
         scores = None
         if n_q * n_ref <= SCORE_MATRIX_MAX_CELLS:
             scores = rec.match(d_q, p_q.positions)
-        plot_score_matrix(out / "score_matrix.png", scores, top.idx[:, 0], correct[:, 0], gt_idx, n_ref, title)
-    log.info("vpr %s: auc %.3f recall@1 %.3f -> %s", opts.method, m.auc, m.recall_at_1, out)
-    return VprResult(metrics, out, top.idx, top.confidence, gt_idx, correct)
+        plot_score_matrix(out / "score_matrix.png", scores, top.idx[:, 0], None if correct is None else correct[:, 0],
+                          truth.gt_idx, n_ref, title)
+    if m is not None:
+        log.info("vpr %s: auc %.3f recall@1 %.3f -> %s", opts.method, m.auc, m.recall_at_1, out)
+    else:
+        log.info("vpr %s: no ground truth, matches only -> %s", opts.method, out)
+    return VprResult(metrics, out, top.idx, top.confidence, truth.gt_idx, correct)
 
 
-def _matches_csv(ref_idx: np.ndarray, score: np.ndarray, correct: np.ndarray) -> str:
+def matches_csv(top, correct: np.ndarray | None, top_k: int) -> str:
+    """top: TopKMatches (M, k); correct: (M, k) bool or None -> csv text, one group of top_k rows
+    per query (rank 1 = best). score: the method's score; confidence: the query's top-1 confidence
+    (the PR curve's threshold, on rank 1 only); correct: 1 / 0, empty without ground truth."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["query", "reference", "score", "correct"])
-    for i, (j, s, c) in enumerate(zip(ref_idx, score, correct)):
-        w.writerow([i, int(j), f"{float(s):.6g}", int(bool(c))])
+    w.writerow(["query", "rank", "reference", "score", "confidence", "correct"])
+    k = min(top_k, top.idx.shape[1])
+    for i in range(top.idx.shape[0]):
+        for r in range(k):
+            conf = f"{float(top.confidence[i]):.6g}" if r == 0 else ""
+            ok = "" if correct is None else int(bool(correct[i, r]))
+            w.writerow([i, r + 1, int(top.idx[i, r]), f"{float(top.scores[i, r]):.6g}", conf, ok])
     return buf.getvalue()
 
 

@@ -38,6 +38,8 @@ def register(app: typer.Typer) -> None:
         param: List[str] = typer.Option([], "--param", "-p", help="Recognizer parameter KEY=VALUE (repeatable)."),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Output folder (default: results/<query>/vpr-...)."),
         data_root: Optional[Path] = DataRootOption,
+        ground_truth: Optional[Path] = typer.Option(None, "--ground-truth", help="Truth file: VPR-Bench .npy (query, references rows), .npz (GThard/GTsoft matrices) or .csv (query,reference rows). Default: frame alignment or positions, else none (matches only)."),
+        top_k: int = typer.Option(5, "--top-k", help="Matches per query written to matches.csv."),
         tolerance: Optional[int] = typer.Option(None, "--tolerance", help="Correct within this many frames (default ds + 10)."),
         max_distance: Optional[float] = typer.Option(None, "--max-distance", help="Instead: correct within this many metres."),
         frames: Optional[int] = typer.Option(None, "--frames", help="Use only the first N frames of each traversal."),
@@ -47,7 +49,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Seed of the simulated GPS / odometry noise."),
         quiet: bool = typer.Option(False, "--quiet"),
     ) -> None:
-        """Match QUERY against REFERENCE; writes metrics.json, matches.csv, pr_curve.png, score_matrix.png."""
+        """Match QUERY against REFERENCE; writes metrics.json, matches.csv, score_matrix.png (and pr_curve.png with ground truth)."""
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
         from slam.vpr_run import VprOptions, run_vpr
@@ -59,6 +61,7 @@ def register(app: typer.Typer) -> None:
             data_root=None if data_root is None else str(data_root),
             cache_dir="" if no_cache else (None if cache_dir is None else str(cache_dir)),
             tolerance=tolerance, max_distance_m=max_distance, frames=frames, plots=not no_plots, seed=seed,
+            top_k=top_k, ground_truth=None if ground_truth is None else str(ground_truth),
         )
         c = console(quiet)
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=c,
@@ -72,8 +75,10 @@ def register(app: typer.Typer) -> None:
 
             res = run_vpr(opts, progress)
         m = res.metrics
-        rows = [(k, m[k]) for k in ("auc", "average_precision", "recall_at_1", "recall_at_5", "recall_at_10",
-                                    "precision_at_100_recall", "tolerance_frames", "frames", "match_seconds",
-                                    "train_seconds")]
+        keys = ("auc", "average_precision", "recall_at_1", "recall_at_5", "recall_at_10", "precision_at_100_recall",
+                "tolerance_frames", "frames", "match_seconds", "train_seconds")
+        if "auc" not in m:  # no ground truth: no accuracy to show
+            keys = ("frames", "reference_frames", "top_k", "match_seconds", "train_seconds")
+        rows = [(k, m[k]) for k in keys] + [("ground_truth", m["ground_truth"])]
         c.print(metrics_table(f"{m['method']} ds={m['ds']} {m['descriptor']} positions={m['positions']}", rows))
         c.print(f"results: {res.output}")

@@ -29,9 +29,10 @@ def plot_pr_curve(path: Path | str, curve: PRCurve, title: str = "") -> Path:
     return Path(path)
 
 
-def plot_score_matrix(path: Path | str, scores: np.ndarray | None, ref_idx: np.ndarray, correct: np.ndarray,
+def plot_score_matrix(path: Path | str, scores: np.ndarray | None, ref_idx: np.ndarray, correct: np.ndarray | None,
                       gt_idx: np.ndarray, n_ref: int, title: str = "") -> Path:
-    """scores: (M, N) or None (too large: matches only); ref_idx, correct, gt_idx: (M,)."""
+    """scores: (M, N) or None (too large: matches only); ref_idx, gt_idx: (M,); correct: (M,)
+    bool, or None without ground truth (the matches are drawn unjudged)."""
     plt = _plt()
     m = len(ref_idx)
     fig, ax = plt.subplots(figsize=(6, 5.5), dpi=110)
@@ -45,10 +46,14 @@ def plot_score_matrix(path: Path | str, scores: np.ndarray | None, ref_idx: np.n
         fig.colorbar(im, ax=ax, fraction=0.046, label="score (higher = more alike)")
     q = np.arange(m)
     ok = gt_idx >= 0
-    ax.plot(q[ok], gt_idx[ok], "w-", lw=0.6, alpha=0.6, label="ground truth")
+    if ok.any():
+        ax.plot(q[ok], gt_idx[ok], "w-", lw=0.6, alpha=0.6, label="ground truth")
     ms = max(1.0, 8.0 / np.sqrt(max(1, m / 100)))
-    ax.plot(q[correct], ref_idx[correct], "o", ms=ms, mfc="none", mec="lime", mew=0.6, label="correct top-1")
-    ax.plot(q[~correct], ref_idx[~correct], "x", ms=ms, color="red", mew=0.6, label="wrong top-1")
+    if correct is None:
+        ax.plot(q, ref_idx, "o", ms=ms, mfc="none", mec="orange", mew=0.6, label="top-1 (no ground truth)")
+    else:
+        ax.plot(q[correct], ref_idx[correct], "o", ms=ms, mfc="none", mec="lime", mew=0.6, label="correct top-1")
+        ax.plot(q[~correct], ref_idx[~correct], "x", ms=ms, color="red", mew=0.6, label="wrong top-1")
     ax.set_xlim(-0.5, m - 0.5)
     ax.set_ylim(-0.5, n_ref - 0.5)
     ax.set_xlabel("query frame")

@@ -150,4 +150,4 @@ def test_slam_vpr_cli_runs_the_diagonal_method_on_the_generated_town(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["method"] == "diagonal" and m["ds"] == 3 and m["frames"] == 16 and m["positions"] == "none"
     assert 0.0 <= m["auc"] <= m["recall_at_1"] <= 1.0
-    assert len((out / "matches.csv").read_text().splitlines()) == 1 + 16
+    assert len((out / "matches.csv").read_text().splitlines()) == 1 + 16 * 5  # top 5 per query

@@ -37,7 +37,10 @@ def test_vpr_seqslam_writes_metrics_matches_and_plots(tmp_path):
     assert 0.0 <= m["auc"] <= m["recall_at_1"] <= m["recall_at_5"] <= m["recall_at_10"] <= 1.0
     assert m["recall_at_1"] > 0.5  # summer -> winter with 10-frame sequences on this stretch
     rows = list(csv.DictReader((out / "matches.csv").open()))
-    assert list(rows[0]) == ["query", "reference", "score", "correct"] and len(rows) == 150
+    assert list(rows[0]) == ["query", "rank", "reference", "score", "confidence", "correct"]
+    assert len(rows) == 150 * 5 and m["top_k"] == 5  # the default: 5 matches per query
+    rows = [r for r in rows if r["rank"] == "1"]
+    assert len(rows) == 150
     # Frame-aligned ground truth: correct <=> |reference - query| <= ds + 10.
     for r in rows:
         assert int(r["correct"]) == int(abs(int(r["reference"]) - int(r["query"])) <= 20)
@@ -54,7 +57,7 @@ def test_vpr_single_and_delta_and_tolerance(tmp_path):
     np.testing.assert_array_equal(delta.correct[:, 0], delta.idx[:, 0] == np.arange(150))
 
 
-def test_vpr_bad_method_and_missing_ground_truth(tmp_path, rng):
+def test_vpr_bad_method_and_max_distance_without_positions(tmp_path, rng):
     with pytest.raises(ConfigError, match="unknown method"):
         run_vpr(_opts(tmp_path, method="netvlad"))
     import cv2
@@ -63,9 +66,10 @@ def test_vpr_bad_method_and_missing_ground_truth(tmp_path, rng):
     folder.mkdir()
     for i in range(6):
         cv2.imwrite(str(folder / f"{i:03d}.png"), rng.integers(0, 255, (32, 64), dtype=np.uint8))
-    with pytest.raises(EvaluationError, match="no ground truth"):
+    # No truth is a normal case (tests/test_vpr_ground_truth.py); a metre tolerance needs positions.
+    with pytest.raises(EvaluationError, match="--max-distance needs positions"):
         run_vpr(VprOptions(reference=f"folder:{folder}", query=f"folder:{folder}", method="single",
-                           cache_dir="", output=str(tmp_path / "o")))
+                           cache_dir="", output=str(tmp_path / "o"), max_distance_m=5.0))
 
 
 def test_vpr_deepseqslam_patchnorm_trains_on_augmented_copies_and_uses_gps(tmp_path):
