@@ -57,7 +57,6 @@ class BackendConfig:
     kernel_param: float = 3.0  # Cauchy c on whitened residuals: a true 6-DOF residual has norm ~2.4
     place_position_sigma_m: float | None = None  # None: from the data's scale (slam.pipeline.scale)
     gps_sigma_m: float = 3.0
-    use_gps: bool = False  # in localization sessions: fuse the query's GPS (off: place recognition only)
     params: dict[str, Any] = field(default_factory=dict)
 
 

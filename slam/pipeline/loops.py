@@ -63,8 +63,8 @@ def loop_candidates(D: np.ndarray, cfg: EffectiveConfig) -> list[tuple[int, int,
 def find_loop_closures(ds: Dataset, chain: OdometryChain, D: np.ndarray, cfg: EffectiveConfig, verifier,
                        progress: ProgressFn | None = None) -> list[dict]:
     """Verified (or, without a verifier, sequence-consistent) loop closures as dicts
-    {i, j, score, T_i_j (4x4 list or None), verified}. At most ``loop_max_per_frame`` per frame and
-    one per ``consistency_window`` frames (neighbouring closures carry the same information)."""
+    {i, j, score, T_i_j (4x4 list or None), verified}: at most one per ``consistency_window``
+    frames (neighbouring closures carry the same information)."""
     cands = loop_candidates(D, cfg)
     spacing = max(1, cfg.session.consistency_window)
     picked, last = [], -(10**9)

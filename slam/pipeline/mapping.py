@@ -35,13 +35,30 @@ from slam.pipeline.outputs import safe_name
 from slam.pipeline.recognition import make_descriptor
 from slam.pipeline.scale import SceneScale, map_scale, resolve_scale
 from slam.pipeline.settings import EffectiveConfig, fallback_information
-from slam.pipeline.stages import StageStore, fingerprint
+from slam.pipeline.stages import StageSpec, StageStore, fingerprint, stage_fingerprints
 from slam.pipeline.verify import Verifier
 
 log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[str, int, int], None]
 MAP_META = "session_map.json"
+
+# The stages and what each reads (the fingerprints come from this, see stages.StageSpec). A stage
+# whose code changes its products for the same inputs bumps its version.
+MAP_STAGES: tuple[StageSpec, ...] = (
+    # 2: PnP RANSAC capped at 2000 iterations (was 100), which changes the odometry chain
+    StageSpec("frames", 2, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
+                            "slam.descriptor.params")),
+    StageSpec("scale", 1, (), ("frames",)),
+    StageSpec("loops", 1, ("session.loop_method", "session.loop_exclude_frames", "session.loop_min_score",
+                           "session.verify", "session.consistency_window", "slam.place_recognition.ds"), ("frames",)),
+    StageSpec("graph", 1, ("slam.backend", "session.fallback_rot_sigma_rad", "session.fallback_trans_sigma_m",
+                           "session.verified_sigma_m", "session.verified_sigma_deg"), ("frames", "scale", "loops")),
+    # place_recognition.positions decides the network's position input: a map trained without it
+    # must not be reused silently by a run that asks for it
+    StageSpec("training", 1, ("slam.place_recognition", "slam.training", "session.augment_copies"), ("frames", "graph")),
+    StageSpec("save", 1, (), ("frames", "loops", "graph", "training")),
+)
 
 
 @dataclass
@@ -126,19 +143,8 @@ class MapBuilder:
         self.n = len(self.ds)
         if self.n < 2:
             raise MapError(f"{reference}: a map needs at least 2 frames, the traversal has {self.n}")
-        c = cfg.slam
-        self.fp_odo = fingerprint(reference, dataset_options(reference, cfg), c.odometry.source, c.odometry.params, self.n)
-        self.fp_desc = fingerprint(reference, dataset_options(reference, cfg), descriptor_key(cfg), self.n)
-        s = cfg.session
-        self.fp_loops = fingerprint(self.fp_odo, self.fp_desc, s.loop_method, s.loop_exclude_frames, s.loop_min_score,
-                                    s.loop_max_per_frame, s.verify, s.consistency_window)
-        self.fp_graph = fingerprint(self.fp_loops, c.backend.__dict__, s.fallback_rot_sigma_rad, s.fallback_trans_sigma_m,
-                                    "fallback grows with n")
-        pr = c.place_recognition
-        # pr.positions decides the network's position input (none / relative / absolute): a map
-        # trained without it must not be reused silently by a run that asks for it.
-        self.fp_train = fingerprint(self.fp_graph, pr.method, pr.ds, pr.params, c.training.__dict__,
-                                    s.augment_copies, pr.positions)
+        self.inputs = (reference, dataset_options(reference, cfg), self.n)
+        self.fp = stage_fingerprints(MAP_STAGES, cfg, self.inputs)
 
     def _p(self, stage: str, done: int, total: int) -> None:
         if self.progress is not None:
@@ -146,7 +152,7 @@ class MapBuilder:
 
     # 1-2. one pass over the frames: odometry, descriptors, thumbnails -----------------------
     def frames(self) -> tuple[OdometryChain, np.ndarray]:
-        fp = fingerprint(self.fp_odo, self.fp_desc)
+        fp = self.fp["frames"]
         paths = [self.dir / "odometry.npz", self.dir / "descriptors.npy", self.dir / "thumbnails.npy",
                  self.dir / "cloud_points.npy"]
         if self.stages.done("frames", fp) and all(p.exists() for p in paths):
@@ -174,7 +180,7 @@ class MapBuilder:
         from slam.pipeline.loops import find_loop_closures
 
         path = self.dir / "loops.json"
-        if self.stages.done("loops", self.fp_loops) and path.exists():
+        if self.stages.done("loops", self.fp["loops"]) and path.exists():
             import json
 
             self._p("map: loop closures", 1, 1)
@@ -182,14 +188,14 @@ class MapBuilder:
         verifier = Verifier.for_dataset(self.ds) if self.cfg.session.verify else None
         loops = find_loop_closures(self.ds, chain, D, self.cfg, verifier, self._p)
         atomic_write_json(path, {"loops": loops})
-        self.stages.mark("loops", self.fp_loops, count=len(loops))
+        self.stages.mark("loops", self.fp["loops"], count=len(loops))
         self.ran.append("loops")
         return loops
 
     # 4. pose graph -----------------------------------------------------------------------------
     def graph(self, chain: OdometryChain, loops: list[dict]) -> np.ndarray:
         path = self.dir / "graph_poses.npy"
-        if self.stages.done("graph", self.fp_graph) and path.exists():
+        if self.stages.done("graph", self.fp["graph"]) and path.exists():
             self._p("map: pose graph", 1, 1)
             return np.load(path)
         from backend.graph import PoseGraph
@@ -226,7 +232,7 @@ class MapBuilder:
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
                 np.save(f, poses)
-        self.stages.mark("graph", self.fp_graph, gps=n_gps, loops=len(loops), outliers=len(stats.outliers),
+        self.stages.mark("graph", self.fp["graph"], gps=n_gps, loops=len(loops), outliers=len(stats.outliers),
                          final_error=stats.final_error)
         self._p("map: pose graph", 1, 1)
         self.ran.append("graph")
@@ -237,7 +243,7 @@ class MapBuilder:
         from slam.pipeline.placemodel import fit_place_model
 
         model_dir = self.dir / "model"
-        if self.stages.done("training", self.fp_train) and model_dir.exists():
+        if self.stages.done("training", self.fp["training"]) and model_dir.exists():
             self._p("map: training", 1, 1)
             return model_dir
         aug = None
@@ -250,14 +256,14 @@ class MapBuilder:
             aug = reference_augmentation(self.ds, d.name, d.params, self.n, copies, self.cfg.slam.training.seed)
             self._p("map: augmented reference copies", 1, 1)
         fit_place_model(self.cfg, D, planar_positions(poses, axes), model_dir, self._p, "map: training", aug)
-        self.stages.mark("training", self.fp_train)
+        self.stages.mark("training", self.fp["training"])
         self.ran.append("training")
         return model_dir
 
     # 6. save -----------------------------------------------------------------------------------
     def scale(self, chain: OdometryChain) -> SceneScale:
         """The reference's scene depth and frame spacing (``scale.json``, measured once per frame pass)."""
-        fp = fingerprint(self.fp_odo, "scale")
+        fp = self.fp["scale"]
         stale = not self.stages.done("scale", fp)
         sc = map_scale(self.dir, lambda: self.ds, chain.poses(), remeasure=stale)
         if stale:
@@ -267,7 +273,7 @@ class MapBuilder:
     def save(self, poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict]) -> None:
         from slam.pipeline.mapfile import save_session_map
 
-        fp = fingerprint(self.fp_train, self.fp_desc)
+        fp = self.fp["save"]
         if self.stages.done("save", fp) and (self.dir / MAP_META).exists():
             return
         root = resolve_root(self.data_root)
@@ -279,6 +285,8 @@ class MapBuilder:
         t0 = time.perf_counter()
         chain, D = self.frames()
         self.cfg, _ = resolve_scale(self.cfg, self.scale(chain))
+        # the later stages read gates derived from the scale: fingerprint the resolved config
+        self.fp = stage_fingerprints(MAP_STAGES, self.cfg, self.inputs)
         loops = self.loops(chain, D)
         poses = self.graph(chain, loops)
         axes = planar_axes(poses[:, :3, 3])

@@ -23,7 +23,6 @@ class SessionParams:
     loop_method: str = "single"  # recognizer that searches the reference against itself
     loop_exclude_frames: int = 50  # ignore candidates this close in time (they are odometry's job)
     loop_min_score: float = 0.0  # minimum recognizer confidence for a loop candidate
-    loop_max_per_frame: int = 1
     # --- mapping: the place model ----------------------------------------------------------------
     # photometrically augmented copies of the reference images DeepSeqSLAM is fitted with (each
     # training window frame picks one of the copies; slam.vpr_run.reference_augmentation)

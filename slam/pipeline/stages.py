@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,3 +48,51 @@ class StageStore:
         m = self._marker(name)
         if m.exists():
             m.unlink()
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """What a stage reads: its fingerprint is computed from this declaration, never hand-listed.
+
+    ``reads``: dotted paths into the EffectiveConfig (``"session.verify"``, ``"slam.backend"`` for
+    a whole section), read after the map's scale is resolved (so derived gates count); ``after``:
+    the stages whose products it consumes (their fingerprints chain in); ``version``: bump when
+    the stage's code changes what it produces for the same inputs.
+    """
+
+    name: str
+    version: int
+    reads: tuple[str, ...] = ()
+    after: tuple[str, ...] = ()
+
+
+def read_field(cfg: Any, path: str) -> Any:
+    """The value at a dotted ``path`` of ``cfg`` (dataclasses as dicts), for hashing."""
+    obj = cfg
+    for part in path.split("."):
+        obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+    return asdict(obj) if is_dataclass(obj) else obj
+
+
+def stage_fingerprints(specs: tuple[StageSpec, ...], cfg: Any, inputs: Any) -> dict[str, str]:
+    """name -> fingerprint of every stage: its name, version, declared fields and ``inputs`` (what
+    identifies the data, e.g. the reference and its loader options), chained through ``after``."""
+    out: dict[str, str] = {}
+    for s in specs:
+        missing = [a for a in s.after if a not in out]
+        if missing:
+            raise ValueError(f"stage {s.name!r} comes after {missing}, which are not declared before it")
+        out[s.name] = fingerprint(s.name, s.version, inputs, {f: read_field(cfg, f) for f in s.reads},
+                                  [out[a] for a in s.after])
+    return out
+
+
+def dependents(specs: tuple[StageSpec, ...], field: str) -> set[str]:
+    """The stages a change of config ``field`` reruns: those that read it, or a section above or
+    below it, and every stage after them."""
+    hit: set[str] = set()
+    for s in specs:
+        reads = any(field == r or field.startswith(r + ".") or r.startswith(field + ".") for r in s.reads)
+        if reads or any(a in hit for a in s.after):
+            hit.add(s.name)
+    return hit

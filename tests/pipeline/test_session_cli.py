@@ -66,5 +66,5 @@ def test_map_retrains_when_the_position_input_changes(tmp_path):
     fps = {}
     for mode in ("none", "odometry"):
         cfg = load_session_config(None, {"place_recognition": {"positions": mode}}, None, "x")
-        fps[mode] = MapBuilder("synthetic-day", cfg, tmp_path / "map", None).fp_train
+        fps[mode] = MapBuilder("synthetic-day", cfg, tmp_path / "map", None).fp["training"]
     assert fps["none"] != fps["odometry"]
