@@ -103,14 +103,20 @@ def register(app: typer.Typer) -> None:
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Results folder (default results/<sequence>/<timestamp>)."),
         data_root: Optional[Path] = DataRootOption,
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
+        rerun: Optional[Path] = typer.Option(None, "--rerun", help="Record the session for the rerun viewer to this .rrd file (extra: viewer)."),
+        viewer: bool = typer.Option(False, "--viewer", help="Open the rerun viewer on the session (needs a display; extra: viewer)."),
     ) -> None:
         """Localization session of SEQUENCE in the map of --map (built first if missing)."""
         from slam.pipeline import run_session
+        from slam.pipeline.viewer import ViewerOptions, check_viewer
 
         cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
+        view = check_viewer(ViewerOptions(rerun, viewer))  # before the run: a missing extra costs no session
         with _RichProgress(quiet) as prog:
-            res = run_session(sequence, map_ref, cfg, output=output, data_root=data_root, progress=prog)
+            res = run_session(sequence, map_ref, cfg, output=output, data_root=data_root, progress=prog, viewer=view)
         c = console(quiet)
         rows = [(label, res.metrics.get(key)) for label, key in _KEY_ROWS]
         c.print(metrics_table(f"{sequence} in the map of {res.reference}", rows))
         c.print(f"results: {res.run_dir}  (report: {res.run_dir / 'report.html'})")
+        if "rerun" in res.files:
+            c.print(f"rerun recording: {res.files['rerun']}  (watch it: rerun {res.files['rerun']})")

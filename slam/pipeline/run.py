@@ -24,6 +24,7 @@ from slam.pipeline.mapfile import load_session_map
 from slam.pipeline.mapping import build_map, default_map_dir, descriptor_key, open_dataset
 from slam.pipeline.outputs import make_run_dir, safe_name
 from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.viewer import ViewerOptions, record_session
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +190,8 @@ def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str) -
 
 
 def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: Path | None = None,
-                data_root: Path | None = None, progress: ProgressFn | None = None) -> SessionResult:
+                data_root: Path | None = None, progress: ProgressFn | None = None,
+                viewer: ViewerOptions | None = None) -> SessionResult:
     from slam.pipeline.recognition import make_descriptor
     from slam.pipeline.outputs import write_session
     from slam.pipeline.results import evaluate_session
@@ -238,4 +240,8 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
         "map_dir": str(map_dir.resolve()),
     })
     files = write_session(run_dir, query, reference, query_ds, smap, cfg, trace, loc, ev, metrics)
+    if viewer is not None and viewer.enabled:  # the rerun recording (slam.pipeline.viewer)
+        rrd = record_session(viewer, query_ds, smap, trace, ev, f"{query} in {reference}")
+        if rrd is not None:
+            files["rerun"] = rrd
     return SessionResult(run_dir, query, reference, map_dir, metrics, files)
