@@ -33,7 +33,10 @@ class TrackingParams:
 
     features: FeatureParams = field(default_factory=FeatureParams)
     reproj_px: float = 2.0  # RANSAC inlier threshold
-    ransac_iterations: int = 100
+    # A cap, not a count: OpenCV stops at the confidence (0.999) once the consensus is clear. It
+    # only binds at low inlier shares, where 100 EPnP samples of 5 points miss a 1/3 consensus
+    # two times in three (the town at night: 11 failed steps of 559 at 100, 6 at 2000).
+    ransac_iterations: int = 2000
     min_inliers: int = 25  # below: tracking lost (no confident pose from fewer)
     # A PnP consensus of under this share of the tracks is a weak one: on the town at night those
     # steps (a third of the tracks or fewer) were 0.6-1.8 m off where the others were < 0.3 m.
