@@ -82,15 +82,24 @@ def compute_descriptors(
     folder = cache_dir_for(cache_root, dataset_key, frames, descriptor)
     final = folder / "descriptors.npy"
     if final.exists():
-        x = np.load(final)
-        if x.shape[0] == frames:
+        try:
+            x = np.load(final)
+        except (ValueError, OSError, EOFError) as exc:  # truncated or corrupt: it is only a cache
+            log.warning("%s is unreadable (%s): recomputing", final, exc)
+            x = None
+        if x is not None and x.ndim == 2 and x.shape[0] == frames:
             log.info("descriptors from cache %s", final)
             return x
-        log.warning("%s holds %d rows, expected %d: recomputing", final, x.shape[0], frames)
+        if x is not None:
+            log.warning("%s holds shape %s, expected (%d, D): recomputing", final, x.shape, frames)
     folder.mkdir(parents=True, exist_ok=True)
     meta = {"dataset": dataset_key, "frames": frames, "descriptor": descriptor.config, "chunk": chunk}
     meta_path = folder / "meta.json"
-    if meta_path.exists() and json.loads(meta_path.read_text()).get("chunk") != chunk:
+    try:
+        old_chunk = json.loads(meta_path.read_text()).get("chunk") if meta_path.exists() else chunk
+    except (ValueError, OSError):
+        old_chunk = None  # unreadable meta: its chunks cannot be trusted
+    if old_chunk != chunk:
         for old in folder.glob("chunk_*.npy"):  # chunks of another size cannot be stitched
             old.unlink()
     tmp = meta_path.with_suffix(".tmp")
@@ -104,7 +113,7 @@ def compute_descriptors(
         if path.exists():
             try:
                 part = np.load(path)
-            except (ValueError, OSError):
+            except (ValueError, OSError, EOFError):
                 part = None
             if part is not None and part.shape[0] != b - a:
                 part = None

@@ -48,6 +48,51 @@ def gt_alignment(poses: np.ndarray, ds: Dataset) -> np.ndarray | None:
     return T
 
 
+def _file_digests(folder: Path) -> dict[str, dict[str, Any]]:
+    """name -> {bytes, sha256} of the files directly in ``folder`` (the place model beside the map
+    store, which checksums its own files)."""
+    import hashlib
+
+    out = {}
+    for f in sorted(p for p in Path(folder).iterdir() if p.is_file()):
+        h = hashlib.sha256()
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        out[f.name] = {"bytes": f.stat().st_size, "sha256": h.hexdigest()}
+    return out
+
+
+def model_digests(map_dir: Path) -> dict[str, dict[str, Any]]:
+    """name -> {bytes, sha256} of the place model's files (``<map_dir>/model/``)."""
+    return _file_digests(Path(map_dir) / "model")
+
+
+def recorded_model_files(map_dir: Path) -> dict[str, dict[str, Any]] | None:
+    """The model digests the saved map recorded (None: unreadable or not recorded)."""
+    try:
+        return json.loads((Path(map_dir) / META).read_text()).get("model_files")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _check_model_files(map_dir: Path, recorded: dict[str, dict[str, Any]] | None) -> None:
+    """MapError naming the first model file that is missing, truncated or altered."""
+    if not recorded:
+        return  # a map saved before the model was checksummed
+    fix = f"rebuild it: delete {Path(map_dir) / 'stages' / 'training.json'} and rerun"
+    for name, rec in recorded.items():
+        f = Path(map_dir) / "model" / name
+        if not f.exists():
+            raise MapError(f"{f}: missing from the map; {fix}")
+        if f.stat().st_size != rec["bytes"]:
+            raise MapError(f"{f}: truncated or altered ({f.stat().st_size} bytes, the map recorded {rec['bytes']}); {fix}")
+    now = _file_digests(Path(map_dir) / "model")
+    for name, rec in recorded.items():
+        if now[name]["sha256"] != rec["sha256"]:
+            raise MapError(f"{Path(map_dir) / 'model' / name}: corrupt (sha256 differs from {META}); {fix}")
+
+
 def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path, cfg: EffectiveConfig,
                      poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict],
                      progress: ProgressFn | None = None) -> None:
@@ -90,6 +135,7 @@ def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path
         "loops": len(loops),
         "T_gt_map": None if T_gt_map is None else T_gt_map.tolist(),
         "gt_poses": None if ds.gt is None else "ground truth of the reference, see gt_poses.npy",
+        "model_files": _file_digests(map_dir / "model"),
     })
     from slam.pipeline.adapters import per_frame_gt
 
@@ -131,8 +177,9 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
         raise MapError(f"{map_dir}: not a finished map (no {META}); build it with `slam map --sequence REF`")
     try:
         meta = json.loads(meta_path.read_text())
-    except ValueError as exc:
-        raise MapError(f"{meta_path}: unreadable ({exc})") from None
+        meta["axes"], meta["reference"], meta["data_root"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise MapError(f"{meta_path}: unreadable ({type(exc).__name__}: {exc}); rebuild the map with `slam map`") from None
     try:
         data = load_map(Path(map_dir) / STORE)
     except MapFormatError as exc:
@@ -142,11 +189,22 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
     from slam.pipeline.adapters import planar_positions
 
     axes = (int(meta["axes"][0]), int(meta["axes"][1]))
+    _check_model_files(Path(map_dir), meta.get("model_files"))
     rec, info = load_place_model(Path(map_dir) / "model", D, planar_positions(poses, axes))
     gt_path = Path(map_dir) / "gt_poses.npy"
     return SessionMap(
         Path(map_dir), meta["reference"], Path(meta["data_root"]), meta.get("dataset_options") or {},
         poses, D, getattr(data, "thumbnails", None), axes, rec, info,
         None if meta.get("T_gt_map") is None else np.asarray(meta["T_gt_map"], dtype=np.float64),
-        np.load(gt_path) if gt_path.exists() else None,
+        _load_gt(gt_path),
     )
+
+
+def _load_gt(path: Path) -> np.ndarray | None:
+    """The reference's ground truth per keyframe (evaluation only), or None."""
+    if not path.exists():
+        return None
+    try:
+        return np.load(path)
+    except (ValueError, OSError, EOFError) as exc:
+        raise MapError(f"{path}: unreadable ({exc}); rebuild the map with `slam map`") from None

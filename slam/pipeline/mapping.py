@@ -156,8 +156,12 @@ class MapBuilder:
         paths = [self.dir / "odometry.npz", self.dir / "descriptors.npy", self.dir / "thumbnails.npy",
                  self.dir / "cloud_points.npy"]
         if self.stages.done("frames", fp) and all(p.exists() for p in paths):
-            self._p("map: odometry + descriptors", self.n, self.n)
-            return OdometryChain.load(paths[0]), np.load(paths[1])
+            try:
+                chain, D = OdometryChain.load(paths[0]), np.load(paths[1])
+                self._p("map: odometry + descriptors", self.n, self.n)
+                return chain, D
+            except (ValueError, OSError, EOFError, KeyError) as exc:  # damaged since: redo the pass
+                log.warning("%s: a product of the frame pass is unreadable (%s): redoing the pass", self.dir, exc)
         c, d = self.cfg.slam.odometry, self.cfg.slam.descriptor
         # chunks of the pass are kept (per fingerprint) so an interrupted pass resumes
         res = run_frame_pass(self.ds, c.source, c.params, make_descriptor(d.name, d.params),
@@ -256,7 +260,9 @@ class MapBuilder:
             aug = reference_augmentation(self.ds, d.name, d.params, self.n, copies, self.cfg.slam.training.seed)
             self._p("map: augmented reference copies", 1, 1)
         fit_place_model(self.cfg, D, planar_positions(poses, axes), model_dir, self._p, "map: training", aug)
-        self.stages.mark("training", self.fp["training"])
+        from slam.pipeline.mapfile import model_digests
+
+        self.stages.mark("training", self.fp["training"], model_files=model_digests(self.dir))
         self.ran.append("training")
         return model_dir
 
@@ -274,7 +280,12 @@ class MapBuilder:
         from slam.pipeline.mapfile import save_session_map
 
         fp = self.fp["save"]
-        if self.stages.done("save", fp) and (self.dir / MAP_META).exists():
+        from slam.pipeline.mapfile import recorded_model_files
+
+        # a retrained model is saved again (its digests, from the training marker, go into the
+        # map's record); a model damaged since is left for the load to report
+        trained = self.stages.info("training").get("model_files")
+        if self.stages.done("save", fp) and (self.dir / MAP_META).exists() and recorded_model_files(self.dir) == trained:
             return
         root = resolve_root(self.data_root)
         save_session_map(self.dir, self.ds, self.reference, root.resolve(), self.cfg, poses, D, axes, loops, self._p)

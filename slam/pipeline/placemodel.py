@@ -96,7 +96,11 @@ def load_place_model(model_dir: Path, descriptors: np.ndarray, positions: np.nda
     p = Path(model_dir) / INFO_FILE
     if not p.exists():
         raise MapError(f"{model_dir}: no {INFO_FILE}; the map's training stage did not finish (rerun `slam map`)")
-    info = json.loads(p.read_text())
+    try:
+        info = json.loads(p.read_text())
+        info["method"], info["ds"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise MapError(f"{p}: unreadable place-model record ({exc}); rerun `slam map` to rebuild it") from None
     if info["method"] == "deepseqslam":
         from loop_closure.deepseqslam import DeepSeqSLAM
 
@@ -105,8 +109,9 @@ def load_place_model(model_dir: Path, descriptors: np.ndarray, positions: np.nda
             raise MapError(f"{f}: the trained DeepSeqSLAM model is missing (rerun `slam map`)")
         try:
             return DeepSeqSLAM.load(f), info
-        except ValueError as exc:
-            raise MapError(str(exc)) from None
+        except Exception as exc:  # noqa: BLE001 - torch raises RuntimeError / pickle / EOF errors on bad files
+            raise MapError(f"{f}: unreadable DeepSeqSLAM model ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+                           f"rebuild it: delete {Path(model_dir).parent / 'stages' / 'training.json'} and rerun") from None
     rec = make_recognizer(info["method"], int(info["ds"]), info.get("params") or {})
     rec.fit(descriptors, None)
     return rec, info

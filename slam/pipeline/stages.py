@@ -41,6 +41,13 @@ class StageStore:
         except (OSError, ValueError):
             return False
 
+    def info(self, name: str) -> dict[str, Any]:
+        """What the stage's marker recorded ({} when absent or unreadable)."""
+        try:
+            return json.loads(self._marker(name).read_text())
+        except (OSError, ValueError):
+            return {}
+
     def mark(self, name: str, fp: str, **info: Any) -> None:
         atomic_write_json(self._marker(name), {"fingerprint": fp, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **info})
 

@@ -1,0 +1,131 @@
+"""A saved map across processes and damage: `slam map` then `slam run` in separate processes reuse
+the map and equal one `slam run`; a corrupt model or map file is one line and exit 1; a corrupt
+descriptor cache is recomputed."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slam.cli import main
+
+FRAMES = 60  # at 128 x 96 the session relocalizes after ~40 frames
+OPTS = f"session: {{dataset_options: {{frames: {FRAMES}, width: 128, height: 96}}}}\n"
+SAME_KEYS = ("ate_rmse_m", "reloc_recall", "reloc_precision", "pr_auc", "frames", "relocalizations")
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, "-m", "slam.cli", *args], capture_output=True, text=True, env=env, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("saved")
+    cfg = root / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {root / 'results'}}}\n" + OPTS)
+    # one process maps, another localizes
+    r = _cli("map", "--sequence", "synthetic-day", "--config", str(cfg), "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = _cli("run", "--config", str(cfg), "--output", str(root / "run2"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    # one `slam run` from nothing, in this process
+    cfg1 = root / "cfg1.yaml"
+    cfg1.write_text(f"output: {{root: {root / 'results1'}}}\n" + OPTS)
+    assert main(["run", "--config", str(cfg1), "--output", str(root / "run1"), "--quiet"]) == 0
+    maps = list((root / "results" / "maps" / "synthetic-day").iterdir())
+    assert len(maps) == 1
+    return root, cfg, maps[0]
+
+
+@pytest.mark.timeout(900)
+def test_map_then_run_in_separate_processes_reuses_the_map(built):
+    root, _, _ = built
+    two = json.loads((root / "run2" / "metrics.json").read_text())
+    one = json.loads((root / "run1" / "metrics.json").read_text())
+    assert two["map_stages_run"] == []  # `slam run` found every stage of `slam map` done
+    assert one["map_stages_run"][:2] == ["frames", "loops"]
+    for k in SAME_KEYS:
+        assert two[k] == pytest.approx(one[k], abs=1e-9, nan_ok=True), k
+    assert two["relocalizations"] >= 1
+    for name in ("trajectory.tum", "frames.csv"):
+        assert (root / "run2" / name).read_text() == (root / "run1" / name).read_text(), name
+    # the same matches and decisions; scores agree to float noise (BLAS threads differ per process)
+    rows = [list(csv.DictReader(open(root / r / "place_matches.csv"))) for r in ("run1", "run2")]
+    assert len(rows[0]) == len(rows[1])
+    for a, b in zip(*rows):
+        assert (a["ref_idx"], a["accepted"], a["verified"]) == (b["ref_idx"], b["accepted"], b["verified"])
+        assert float(a["score"]) == pytest.approx(float(b["score"]), abs=1e-4)
+
+
+def _damaged_copy(tmp_path: Path, map_dir: Path) -> Path:
+    copy = tmp_path / "maps" / map_dir.parent.name / map_dir.name
+    shutil.copytree(map_dir, copy)
+    return copy
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("target,damage", [
+    ("model/deepseqslam.pt", "truncate"),
+    ("model/deepseqslam.pt", "flip"),
+    ("map/map.npz", "flip"),
+    ("map/map.npz", "truncate"),
+])
+def test_a_damaged_map_file_is_one_line_and_exit_1(built, tmp_path, capsys, target, damage):
+    root, _, map_dir = built
+    copy = _damaged_copy(tmp_path, map_dir)
+    f = copy / target
+    data = bytearray(f.read_bytes())
+    if damage == "truncate":
+        data = data[: len(data) // 2]
+    else:
+        mid = len(data) // 2
+        data[mid:mid + 64] = bytes(255 - b for b in data[mid:mid + 64])
+    f.write_bytes(bytes(data))
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {tmp_path}}}\n" + OPTS)
+    capsys.readouterr()
+    rc = main(["run", "--config", str(cfg), "--output", str(tmp_path / "run"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("slam: error:") and Path(target).name in err, err
+    assert "Traceback" not in err
+
+
+@pytest.mark.timeout(600)
+def test_an_unreadable_map_record_is_saved_again(built, tmp_path):
+    """session_map.json is the save stage's product: a garbage one is rewritten, not trusted."""
+    root, _, map_dir = built
+    copy = _damaged_copy(tmp_path, map_dir)
+    (copy / "session_map.json").write_text("{not json")
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {tmp_path}}}\n" + OPTS)
+    assert main(["run", "--config", str(cfg), "--output", str(tmp_path / "run"), "--quiet"]) == 0
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["map_stages_run"] == ["save"]
+    assert json.loads((copy / "session_map.json").read_text())["reference"] == "synthetic-day"
+
+
+def test_a_corrupt_descriptor_cache_is_recomputed(tmp_path, caplog):
+    from loop_closure.descriptors import create_descriptor
+    from loop_closure.descriptors.cache import cache_dir_for, compute_descriptors
+
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (48, 64), dtype=np.uint8) for _ in range(12)]
+    desc = create_descriptor("patchnorm", width=16, height=12, patch=4)
+    first = compute_descriptors(desc, lambda i: images[i], len(images), tmp_path, "seq")
+    final = cache_dir_for(tmp_path, "seq", len(images), desc) / "descriptors.npy"
+    final.write_bytes(final.read_bytes()[:100])  # truncated
+    again = compute_descriptors(desc, lambda i: images[i], len(images), tmp_path, "seq")
+    np.testing.assert_array_equal(first, again)
+    assert "unreadable" in caplog.text and str(final) in caplog.text
+    assert np.load(final).shape == first.shape  # rewritten whole
