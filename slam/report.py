@@ -54,8 +54,10 @@ def render_report(
     figures: Sequence[Figure],
     config_yaml: str,
     checks: Sequence[tuple[str, bool]] = (),
+    tables: Sequence[tuple[str, Sequence[str], Sequence[Sequence[Any]]]] = (),
 ) -> str:
-    """The HTML text. ``key_metrics`` are shown first and highlighted; ``checks`` (label, passed)."""
+    """The HTML text. ``key_metrics`` are shown first and highlighted; ``checks`` (label, passed);
+    ``tables``: extra (title, header, rows) tables after the metrics (e.g. time per stage)."""
     rows = []
     for k in list(key_metrics) + sorted(k for k in metrics if k not in key_metrics):
         if k not in metrics:
@@ -68,6 +70,11 @@ def render_report(
             f'<li class="{"ok" if ok else "bad"}">{"pass" if ok else "FAIL"}: {html.escape(label)}</li>' for label, ok in checks
         )
         check_html = f"<h2>Checks</h2><ul>{items}</ul>"
+    extra = "".join(
+        f"<h2>{html.escape(title)}</h2><table><tr>{''.join(f'<th>{html.escape(h)}</th>' for h in header)}</tr>"
+        + "".join("<tr>" + "".join(f"<td class=v>{_fmt(c)}</td>" if isinstance(c, (int, float)) else f"<td>{_fmt(c)}</td>"
+                                   for c in row) + "</tr>" for row in rows) + "</table>"
+        for title, header, rows in tables)
     figs = "".join(
         f'<div class="fig">{_img(f.path)}<div>{html.escape(f.title)}</div></div>' for f in figures if Path(f.path).exists()
     )
@@ -76,7 +83,7 @@ def render_report(
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><div class=sub>{html.escape(subtitle)}</div>"
         f"<h2>Metrics</h2><table><tr><th>metric</th><th>value</th></tr>{''.join(rows)}</table>"
-        f"{check_html}<h2>Plots</h2><div class=grid>{figs}</div>"
+        f"{extra}{check_html}<h2>Plots</h2><div class=grid>{figs}</div>"
         f"<h2>Effective configuration</h2><pre>{html.escape(config_yaml)}</pre>"
         "</body></html>\n"
     )

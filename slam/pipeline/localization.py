@@ -82,6 +82,9 @@ class Localizer(MatchHandling):
 
         from slam.pipeline.scale import DEPTH_PER_SPACING, NO_DEPTH, SceneScale, place_spacing, resolve_scale, unresolved
 
+        from slam.pipeline.timing import StageClock
+
+        self.clock = StageClock()  # recognizer / verification / backend time (metrics.json stage_seconds)
         self.map_poses = np.asarray(map_poses, dtype=np.float64)
         if unresolved(cfg):
             # No measured scale given (a bare Localizer): the map's own place spacing, as for a
@@ -168,9 +171,10 @@ class Localizer(MatchHandling):
         if self.state is State.tracking and self.s.track_map_every > 0 and not (record is not None and record.accepted):
             self._track_map(k, record)
         self._check_loss(k)
-        self.graph.update()
-        pose = self.graph.pose(NodeKey(self.session, k)) if self.state is State.tracking else None
-        sigma, sigma_deg = self._marginal_sigmas(k) if pose is not None else (float("inf"), float("inf"))
+        with self.clock("backend"):
+            self.graph.update()
+            pose = self.graph.pose(NodeKey(self.session, k)) if self.state is State.tracking else None
+            sigma, sigma_deg = self._marginal_sigmas(k) if pose is not None else (float("inf"), float("inf"))
         self.last_sigma = sigma if np.isfinite(sigma) else self.last_sigma
         claimed = sigma <= self.s.claim_sigma_m and sigma_deg <= self.s.claim_sigma_deg
         return FrameOutcome(k, self.state, self.session, match, record, pose, claimed, sigma, sigma_deg)
@@ -247,7 +251,8 @@ class Localizer(MatchHandling):
     def _recognize(self, k: int) -> PlaceMatch | None:
         lo = max(0, k - self.ds + 1)
         window = QueryWindow(np.stack(self.desc[lo : k + 1]), self._window_positions(lo, k), k)
-        return self.rec.query(window)
+        with self.clock("recognizer"):
+            return self.rec.query(window)
 
     # ------------------------------------------------------------------ loss
     def _check_loss(self, k: int) -> None:

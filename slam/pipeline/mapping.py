@@ -68,6 +68,7 @@ class MapBuildResult:
     stages_run: list[str]
     seconds: float
     summary: dict[str, Any] = field(default_factory=dict)
+    stage_seconds: dict[str, float] = field(default_factory=dict)  # per stage, run or loaded
 
 
 def map_variant(cfg: EffectiveConfig, reference: str) -> str:
@@ -293,19 +294,29 @@ class MapBuilder:
         self.ran.append("save")
 
     def run(self) -> MapBuildResult:
+        from slam.pipeline.timing import StageClock
+
+        clock = StageClock()  # each stage's wall time, loaded or run (stage_seconds of metrics.json)
         t0 = time.perf_counter()
-        chain, D = self.frames()
-        self.cfg, _ = resolve_scale(self.cfg, self.scale(chain))
+        with clock("frames"):
+            chain, D = self.frames()
+        with clock("scale"):
+            self.cfg, _ = resolve_scale(self.cfg, self.scale(chain))
         # the later stages read gates derived from the scale: fingerprint the resolved config
         self.fp = stage_fingerprints(MAP_STAGES, self.cfg, self.inputs)
-        loops = self.loops(chain, D)
-        poses = self.graph(chain, loops)
+        with clock("loops"):
+            loops = self.loops(chain, D)
+        with clock("graph"):
+            poses = self.graph(chain, loops)
         axes = planar_axes(poses[:, :3, 3])
-        self.train(D, poses, axes)
-        self.save(poses, D, axes, loops)
+        with clock("training"):
+            self.train(D, poses, axes)
+        with clock("save"):
+            self.save(poses, D, axes, loops)
         summary = {"frames": self.n, "loop closures": len(loops), "stages run": ", ".join(self.ran) or "none (resumed)",
                    "seconds": round(time.perf_counter() - t0, 2)}
-        return MapBuildResult(self.dir, self.reference, self.ran, time.perf_counter() - t0, summary)
+        return MapBuildResult(self.dir, self.reference, self.ran, time.perf_counter() - t0, summary,
+                              {k: v["seconds"] for k, v in clock.to_json().items()})
 
 
 def _verified_info(cfg: EffectiveConfig) -> np.ndarray:

@@ -138,6 +138,16 @@ def _score_matrix(smap, trace, loc, Dq: np.ndarray) -> np.ndarray | None:
         return None
 
 
+def time_table(stage_seconds: dict) -> tuple[str, list[str], list[list]]:
+    """The report's "time per stage" table from metrics.json's ``stage_seconds``."""
+    rows = []
+    for part, stages in stage_seconds.items():
+        for name, v in stages.items():
+            v = v if isinstance(v, dict) else {"seconds": v}
+            rows.append([part, name, v.get("seconds"), v.get("calls", ""), v.get("ms_per_call", "")])
+    return "Time per stage (wall seconds)", ["part", "stage", "seconds", "calls", "ms per call"], rows
+
+
 def write_session(run_dir: Path, query: str, reference: str, query_ds, smap, cfg, trace, loc, ev, metrics: dict) -> dict[str, Path]:
     """Every output of ``slam run`` into ``run_dir``; returns name -> path."""
     from slam.evaluation.plots import plot_trajectory_top_down
@@ -188,9 +198,10 @@ def write_session(run_dir: Path, query: str, reference: str, query_ds, smap, cfg
         sub = (f"query {query} ({len(ts)} frames) in the map of {reference}; odometry {metrics.get('odometry')}, "
                f"place recognition {metrics.get('place_recognition')} (ds {metrics.get('ds')}), descriptor "
                f"{metrics.get('descriptor')}; results in {run_dir}")
-        shown = {k: v for k, v in metrics.items() if k not in ("events", "checks", "reloc_at_radius", "map_stages_run")}
+        shown = {k: v for k, v in metrics.items()
+                 if k not in ("events", "checks", "reloc_at_radius", "map_stages_run", "stage_seconds")}
         for key, r in (metrics.get("reloc_at_radius") or {}).items():
             shown[f"reloc recall / precision @ {key}"] = f"{r['recall']:.3f} / {r['precision']:.3f}"
         files["report.html"] = write_report(run_dir / "report.html", f"slam run: {query}", sub, shown, KEY_METRICS,
-                                            figs, cfg.to_yaml(), ev.checks)
+                                            figs, cfg.to_yaml(), ev.checks, [time_table(metrics.get("stage_seconds") or {})])
     return files

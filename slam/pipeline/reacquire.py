@@ -214,7 +214,10 @@ class MatchHandling:
         """T_query_ref (body frame) from geometric verification, or None."""
         if self.verifier is None or self.ref_frame is None or self._query_frame is None:
             return None
-        res = self.verifier.verify(self._query_frame, self.ref_frame(r))
+        with self.clock("reference frame read"):
+            ref = self.ref_frame(r)
+        with self.clock("verification"):
+            res = self.verifier.verify(self._query_frame, ref)
         if res is None or res.T_query_ref is None:
             return None
         # the same route driven again: the two views are a lane apart at most, facing the same way

@@ -20,6 +20,7 @@ import numpy as np
 
 from slam.datasets.registry import default_reference, resolve_spec
 from slam.errors import ConfigError
+from slam.fileio import atomic_write_json
 from slam.pipeline.mapfile import load_session_map
 from slam.pipeline.mapping import build_map, default_map_dir, descriptor_key, open_dataset
 from slam.pipeline.outputs import make_run_dir, safe_name
@@ -138,14 +139,18 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     state = []
     records = []
     odo_ok = np.ones(frames, bool)
+    clock = loc.clock
     t0 = time.perf_counter()
     with loop_threads(cfg.session.loop_threads):
         for k in range(frames):
-            frame = query_ds[k]
-            step = odo.step(frame)
+            with clock("dataset read / render"):
+                frame = query_ds[k]
+            with clock("odometry"):
+                step = odo.step(frame)
             odo_ok[k] = k == 0 or step.ok
             loc.set_frame(frame)
-            d = descriptor.compute(place_image(frame))
+            with clock("descriptor"):
+                d = descriptor.compute(place_image(frame))
             out = loc.step(k, ts[k], None if k == 0 else step, d)
             if out.record is not None:
                 records.append(out.record)
@@ -189,6 +194,18 @@ def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str) -
     return out
 
 
+def _stage_seconds(mres, t_map: float, loc, loc_seconds: float, t_eval: float) -> dict[str, Any]:
+    """Where the time went: map stages (built or loaded), the loop's parts per frame, evaluation."""
+    per_frame = loc.clock.to_json()
+    other = loc_seconds - sum(v["seconds"] for v in per_frame.values())
+    return {
+        "session": {"map (build or load)": round(t_map, 3), "localize": round(loc_seconds, 3),
+                    "evaluate": round(t_eval, 3)},
+        "map": mres.stage_seconds,
+        "localize": {**per_frame, "gating and bookkeeping": {"seconds": round(other, 3)}},
+    }
+
+
 def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: Path | None = None,
                 data_root: Path | None = None, progress: ProgressFn | None = None,
                 viewer: ViewerOptions | None = None) -> SessionResult:
@@ -220,7 +237,9 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
     run_dir = make_run_dir(cfg.slam.output.root, query, output)
     cfg.save(run_dir / "config.yaml")
     _, pos_label = _query_positions(cfg, query_ds)
+    t_eval = time.perf_counter()
     metrics, ev = evaluate_session(query, query_ds, smap, cfg, trace, loc, frames)
+    t_eval = time.perf_counter() - t_eval
     metrics.update(_odometry_health(trace, map_dir, cfg.slam.odometry.source, query))
     metrics["session_scale"] = scale_info
     metrics.update({
@@ -239,7 +258,13 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
         "reference": reference,
         "map_dir": str(map_dir.resolve()),
     })
+    metrics["stage_seconds"] = _stage_seconds(mres, t_map, loc, loc_seconds, t_eval)
+    t_write = time.perf_counter()
     files = write_session(run_dir, query, reference, query_ds, smap, cfg, trace, loc, ev, metrics)
+    # the outputs' own time is known only after they are written: metrics.json gets it too
+    metrics["stage_seconds"]["session"]["write outputs"] = round(time.perf_counter() - t_write, 3)
+    metrics["total_seconds"] = round(time.perf_counter() - t_start, 3)
+    atomic_write_json(run_dir / "metrics.json", metrics)
     if viewer is not None and viewer.enabled:  # the rerun recording (slam.pipeline.viewer)
         rrd = record_session(viewer, query_ds, smap, trace, ev, f"{query} in {reference}")
         if rrd is not None:

@@ -129,3 +129,20 @@ def test_a_corrupt_descriptor_cache_is_recomputed(tmp_path, caplog):
     np.testing.assert_array_equal(first, again)
     assert "unreadable" in caplog.text and str(final) in caplog.text
     assert np.load(final).shape == first.shape  # rewritten whole
+
+
+def test_stage_seconds_break_the_run_down(built):
+    root, _, _ = built
+    m = json.loads((root / "run1" / "metrics.json").read_text())
+    t = m["stage_seconds"]
+    assert set(t["map"]) == {"frames", "scale", "loops", "graph", "training", "save"}
+    loop = t["localize"]
+    for part in ("dataset read / render", "odometry", "descriptor", "recognizer", "backend"):
+        assert loop[part]["calls"] >= FRAMES - 1, part
+        assert loop[part]["seconds"] > 0
+    parts = sum(v["seconds"] for v in loop.values())
+    assert parts == pytest.approx(t["session"]["localize"], abs=0.05)  # "gating and bookkeeping" is the rest
+    assert loop["gating and bookkeeping"]["seconds"] >= -0.01
+    assert t["session"]["write outputs"] > 0
+    assert sum(t["session"].values()) <= m["total_seconds"] + 0.01
+    assert "Time per stage" in (root / "run1" / "report.html").read_text()
