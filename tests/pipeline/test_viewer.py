@@ -38,7 +38,8 @@ def read_rrd(path: Path) -> tuple[set[str], dict[str, dict[str, set[int]]]]:
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    # rerun-sdk (~540 MB installed, +170 MB pyarrow) is an optional extra that CI does not install
+    # rerun-sdk (~540 MB installed, +170 MB pyarrow) is the optional extra `viewer`; the README's
+    # test command (and CI) installs it, a plain `pip install -e ".[test]"` skips this test
     pytest.importorskip("rerun")
     root = tmp_path_factory.mktemp("viewer")
     cfg = root / "cfg.yaml"
