@@ -8,6 +8,7 @@ from typing import List, Optional
 import typer
 
 from slam.commands.common import DataRootOption, console, metrics_table
+from slam.commands.progress import reporter
 
 
 def parse_params(items: list[str]) -> dict:
@@ -49,12 +50,10 @@ def register(app: typer.Typer) -> None:
         config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML config (odometry section used)."),
         frames: Optional[str] = typer.Option(None, "--frames", help="Only frames START:STOP[:STEP]."),
         no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
-        quiet: bool = typer.Option(False, "--quiet", "-q"),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress (bars or log lines) or tables."),
     ) -> None:
         """Run an odometry source over a sequence; writes trajectory.tum/.kitti, metrics.json, plots."""
         import time
-
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         from slam.config import SlamConfig, load_config
         from slam.datasets.registry import open_sequence
@@ -68,10 +67,9 @@ def register(app: typer.Typer) -> None:
         safe = sequence.replace(":", "_").replace("/", "_").strip("_.")[-60:]
         out = output or Path(cfg.output.root) / safe / time.strftime("%Y%m%d-%H%M%S") / "odometry"
         c = console(quiet)
-        with Progress(TextColumn(f"[bold]{name}[/] on {ds.name}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                      console=c, transient=True, disable=quiet) as bar:
-            task = bar.add_task("frames", total=len(idx) if idx is not None else len(ds))
-            res = run_odometry(ds, name, params, out, idx, progress=lambda k, n: bar.update(task, completed=k),
+        stage = f"{name} odometry on {ds.name}"
+        with reporter(quiet, transient=True) as prog:
+            res = run_odometry(ds, name, params, out, idx, progress=lambda k, n: prog(stage, k, n),
                                plots=cfg.output.plots and not no_plots)
         rows: list[tuple[str, object]] = [("frames", res.frames), ("frames ok", res.frames_ok), ("fps", res.fps)]
         if res.metrics is not None:

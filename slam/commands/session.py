@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from slam.commands.common import DataRootOption, console, metrics_table
+from slam.commands.progress import reporter
 
 DEFAULT_QUERY = "synthetic-night"
 
@@ -45,29 +46,6 @@ def _options(sequence: str, config: Optional[Path], odometry: Optional[str], pla
     return load_session_config(config, overrides, preset, name)
 
 
-class _RichProgress:
-    """rich progress bars, one per stage (the pipeline reports (stage, done, total))."""
-
-    def __init__(self, quiet: bool) -> None:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self._p = Progress(TextColumn("{task.description:<28}"), BarColumn(), MofNCompleteColumn(),
-                           TimeElapsedColumn(), console=console(quiet), transient=False, disable=quiet)
-        self._tasks: dict[str, int] = {}
-
-    def __enter__(self) -> "_RichProgress":
-        self._p.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._p.stop()
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if stage not in self._tasks:
-            self._tasks[stage] = self._p.add_task(stage, total=max(total, 1))
-        self._p.update(self._tasks[stage], completed=done, total=max(total, 1))
-
-
 def register(app: typer.Typer) -> None:
     @app.command("map")
     def map_cmd(
@@ -79,14 +57,14 @@ def register(app: typer.Typer) -> None:
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Map folder (default <results>/maps/<sequence>/<odometry>__<descriptor>__<recognizer>__<loader options>)."),
         data_root: Optional[Path] = DataRootOption,
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress (bars or log lines) or tables."),
     ) -> None:
         """Mapping session: odometry (+GPS) -> pose graph with loop closures -> map; trains the recognizer."""
         from slam.pipeline import build_map, default_map_dir
 
         cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
         map_dir = output or default_map_dir(cfg, sequence)
-        with _RichProgress(quiet) as prog:
+        with reporter(quiet) as prog:
             res = build_map(sequence, cfg, map_dir, data_root=data_root, progress=prog)
         c = console(quiet)
         c.print(metrics_table(f"map of {sequence} -> {res.map_dir}", list(res.summary.items())))
@@ -102,7 +80,7 @@ def register(app: typer.Typer) -> None:
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Results folder (default results/<sequence>/<timestamp>)."),
         data_root: Optional[Path] = DataRootOption,
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or tables."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress (bars or log lines) or tables."),
         rerun: Optional[Path] = typer.Option(None, "--rerun", help="Record the session for the rerun viewer to this .rrd file (extra: viewer)."),
         viewer: bool = typer.Option(False, "--viewer", help="Open the rerun viewer on the session (needs a display; extra: viewer)."),
     ) -> None:
@@ -112,7 +90,7 @@ def register(app: typer.Typer) -> None:
 
         cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
         view = check_viewer(ViewerOptions(rerun, viewer))  # before the run: a missing extra costs no session
-        with _RichProgress(quiet) as prog:
+        with reporter(quiet) as prog:
             res = run_session(sequence, map_ref, cfg, output=output, data_root=data_root, progress=prog, viewer=view)
         c = console(quiet)
         rows = [(label, res.metrics.get(key)) for label, key in _KEY_ROWS]

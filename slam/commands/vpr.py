@@ -8,6 +8,7 @@ from typing import List, Optional
 import typer
 
 from slam.commands.common import DataRootOption, console, metrics_table
+from slam.commands.progress import reporter
 
 
 def _params(items: list[str], flag: str) -> dict:
@@ -47,11 +48,9 @@ def register(app: typer.Typer) -> None:
         no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write cached descriptors."),
         no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
         seed: int = typer.Option(0, "--seed", help="Seed of the simulated GPS / odometry noise."),
-        quiet: bool = typer.Option(False, "--quiet"),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress (bars or log lines) or tables."),
     ) -> None:
         """Match QUERY against REFERENCE; writes metrics.json, matches.csv, score_matrix.png (and pr_curve.png with ground truth)."""
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
         from slam.vpr_run import VprOptions, run_vpr
 
         opts = VprOptions(
@@ -64,15 +63,7 @@ def register(app: typer.Typer) -> None:
             top_k=top_k, ground_truth=None if ground_truth is None else str(ground_truth),
         )
         c = console(quiet)
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), console=c,
-                      transient=True, disable=quiet) as bar:
-            tasks: dict[str, int] = {}
-
-            def progress(stage: str, done: int, total: int) -> None:
-                if stage not in tasks:
-                    tasks[stage] = bar.add_task(stage, total=total)
-                bar.update(tasks[stage], completed=done)
-
+        with reporter(quiet, transient=True) as progress:
             res = run_vpr(opts, progress)
         m = res.metrics
         keys = ("auc", "average_precision", "recall_at_1", "recall_at_5", "recall_at_10", "precision_at_100_recall",
