@@ -29,7 +29,8 @@ from slam.pipeline.viewer import ViewerOptions, record_session
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
+# (stage, done, total[, state]): the localize stage also passes the session's state
+ProgressFn = Callable[..., None]
 
 
 @dataclass
@@ -160,7 +161,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             sigma[k] = out.sigma_m
             state.append((out.state.value, out.session))
             if progress is not None:
-                progress("localize", k + 1, frames)
+                progress("localize", k + 1, frames, out.state.value)
     seconds = time.perf_counter() - t0
     trace = LoopTrace(ts, online, claimed, np.stack(loc.local), records, sigma, state, seconds, odo_ok)
     return trace, loc

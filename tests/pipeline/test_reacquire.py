@@ -4,6 +4,7 @@ simulated traversal (no images: a fake recognizer and a fake geometric verifier)
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch
@@ -83,10 +84,25 @@ def run(session: dict, n=200, outage=range(0), odo_fail=range(0), verifier=True)
 
 
 def test_fallback_information_grows_with_failures_in_a_row():
-    s = load_session_config(None).session
+    s = load_session_config(None, {"session": {"fallback_rot_sigma_rad": 0.02, "fallback_trans_sigma_m": 0.4}}).session
     one, four = fallback_information(s, 1), fallback_information(s, 4)
-    assert np.allclose(np.sqrt(1 / np.diag(one)), [s.fallback_rot_sigma_rad] * 3 + [s.fallback_trans_sigma_m] * 3)
+    assert np.allclose(np.sqrt(1 / np.diag(one)), [0.02] * 3 + [0.4] * 3)
     assert np.allclose(np.diag(one) / np.diag(four), 16.0)
+
+
+def test_fallback_from_the_measured_gap_errors_sums_to_the_bound():
+    """With a measured gap model, n failed steps in a row accumulate (in variance) exactly the
+    measured bound after n guesses, and past the measured gaps the bound keeps growing."""
+    gap_r, gap_t = [0.01, 0.03, 0.06], [0.2, 0.5, 0.9]
+    s = load_session_config(None, {"session": {"fallback_gap_rot_rad": gap_r, "fallback_gap_trans_m": gap_t}}).session
+    sig = np.array([np.sqrt(1 / np.diag(fallback_information(s, n)))[[0, 3]] for n in range(1, 6)])  # (5, 2)
+    cum = np.sqrt(np.cumsum(sig**2, axis=0))
+    np.testing.assert_allclose(cum[:3, 0], gap_r, rtol=1e-9)
+    np.testing.assert_allclose(cum[:3, 1], gap_t, rtol=1e-9)
+    np.testing.assert_allclose(cum[3:, 0], [0.09, 0.12], rtol=1e-9)  # linear growth of the last step
+    # an explicit sigma still wins over the measured model
+    s2 = load_session_config(None, {"session": {"fallback_gap_rot_rad": gap_r, "fallback_rot_sigma_rad": 0.5}}).session
+    assert np.sqrt(1 / fallback_information(s2, 2)[0, 0]) == pytest.approx(1.0)
 
 
 def test_consistent_anchor_finds_the_agreeing_subset():
@@ -147,3 +163,52 @@ def test_appearance_constraints_count_once_per_consistency_span():
     appearance = lambda loc: loc.stats.accepted - loc.stats.verified
     assert appearance(la) < 0.5 * appearance(lp)  # 3 m a frame, 10 m between factors
     assert auto.reloc_precision == 1.0 and auto.reloc_recall >= pose.reloc_recall - 0.05
+
+
+class TruePlaces(AliasedRecognizer):
+    """Always the true place (no aliased run)."""
+
+    def query(self, window):
+        k = window.query_idx
+        return PlaceMatch(k, int(np.argmin(np.linalg.norm(self.ref[:, :2, 3] - self.gt[k, :2, 3], axis=1))), 0.99)
+
+
+def test_a_query_that_jumps_is_lost_and_relocalizes_again():
+    """Frames of two distant stretches concatenated (places 0-79, then 140-239, as a dataset glued
+    from two recordings): the odometry cannot see the jump (one failed step, the constant-velocity
+    guess), the matches then contradict the estimate, the session declares itself lost and joins
+    the map again within a bounded number of frames, claiming no wrong pose after that."""
+    rng = np.random.default_rng(3)
+    ref = route(240, 3.0)
+    full = route(240, 3.0, lateral=1.0)
+    JUMP = 80
+    gt = np.concatenate([full[:JUMP], full[140:240]])
+    n = len(gt)
+    cfg = load_session_config(None, {"session": {"lost_after_rejections": 8}})
+    loc = Localizer(cfg, ref, TruePlaces(ref, gt), (0, 1), TruthVerifier(ref, gt), _Frame)
+    info = np.diag([1e4] * 3 + [1e2] * 3)
+    states, claimed_ok, claimed = [], [], []
+    for k in range(n):
+        odo = None
+        if k == JUMP:
+            odo = OdometryStep(from_rotvec([0, 0, 0], [3.0, 0, 0]), np.zeros((6, 6)), False)
+        elif k > 0:
+            rel = inverse(gt[k - 1]) @ gt[k] @ from_rotvec([0, 0, rng.normal(0, 0.002)], rng.normal(0, 0.02, 3))
+            odo = OdometryStep(rel, info, True)
+        loc.set_frame(_Frame(k))
+        out = loc.step(k, float(k), odo, np.zeros(4, np.float32))
+        states.append((out.state, out.session))
+        if out.state is State.tracking and out.claimed:
+            claimed.append(k)
+            claimed_ok.append(np.linalg.norm(out.pose[:3, 3] - gt[k, :3, 3]) < 5.0)
+    before = [k for k in claimed if k < JUMP]
+    assert before and max(before) == JUMP - 1  # localized up to the jump
+    lost_at = next(k for k in range(JUMP, n) if states[k][0] is not State.tracking)
+    assert lost_at - JUMP <= 20  # measured: 14 (8 contradicting matches after the window agrees)
+    # wrong claims only between the jump and the loss (nothing tells the session sooner)
+    wrong = [k for k, ok in zip(claimed, claimed_ok) if not ok]
+    assert all(JUMP <= k < lost_at for k in wrong), wrong
+    again = next(k for k in claimed if k > lost_at)
+    assert again - JUMP <= 30  # measured: 17 (verified matches agree 3 frames after the loss)
+    assert states[again][1] != states[JUMP - 1][1]  # a new session of the backend, joined to the map
+    assert sum(1 for k in claimed if k >= again) >= 0.9 * (n - again)
