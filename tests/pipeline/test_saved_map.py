@@ -146,3 +146,48 @@ def test_stage_seconds_break_the_run_down(built):
     assert t["session"]["write outputs"] > 0
     assert sum(t["session"].values()) <= m["total_seconds"] + 0.01
     assert "Time per stage" in (root / "run1" / "report.html").read_text()
+
+
+class _GarbageTruth:
+    """A query traversal whose ground truth (per frame and as a trajectory) is random."""
+
+    def __init__(self, ds, seed: int = 7):
+        from dataclasses import replace
+
+        from slam.geometry import Trajectory, from_rotvec
+
+        rng = np.random.default_rng(seed)
+        self._ds, self._replace = ds, replace
+        self._poses = np.stack([from_rotvec(rng.normal(0, 2, 3), rng.normal(0, 500, 3)) for _ in range(len(ds))])
+        self.gt = Trajectory(np.asarray(ds.timestamps, np.float64), self._poses)
+
+    def __len__(self):
+        return len(self._ds)
+
+    def __getitem__(self, k):
+        return self._replace(self._ds[k], gt_pose=self._poses[k].copy())
+
+    def __getattr__(self, name):
+        return getattr(self._ds, name)
+
+
+@pytest.mark.timeout(600)
+def test_the_query_ground_truth_never_changes_the_estimate(built, monkeypatch, tmp_path):
+    """The same session with the query's ground truth replaced by garbage: the same trajectory,
+    the same matches and states (ground truth is read by the evaluation only)."""
+    import slam.pipeline.run as run_mod
+
+    root, cfg, _ = built
+    real_open = run_mod.open_dataset
+    monkeypatch.setattr(run_mod, "open_dataset", lambda spec, data_root, c: _GarbageTruth(real_open(spec, data_root, c)))
+    assert main(["run", "--config", str(cfg), "--output", str(tmp_path / "garbage"), "--quiet"]) == 0
+    g = json.loads((tmp_path / "garbage" / "metrics.json").read_text())
+    assert g["map_stages_run"] == []
+    assert (tmp_path / "garbage" / "trajectory.tum").read_text() == (root / "run2" / "trajectory.tum").read_text()
+    states = [[r["state"], r["claimed"]] for r in csv.DictReader(open(tmp_path / "garbage" / "frames.csv"))]
+    states2 = [[r["state"], r["claimed"]] for r in csv.DictReader(open(root / "run2" / "frames.csv"))]
+    assert states == states2
+    ra = [(r["ref_idx"], r["accepted"]) for r in csv.DictReader(open(tmp_path / "garbage" / "place_matches.csv"))]
+    rb = [(r["ref_idx"], r["accepted"]) for r in csv.DictReader(open(root / "run2" / "place_matches.csv"))]
+    assert ra == rb
+    assert g["ate_rmse_m"] > 100  # the evaluation did see the garbage
