@@ -18,7 +18,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -35,12 +35,11 @@ from slam.pipeline.outputs import safe_name
 from slam.pipeline.recognition import make_descriptor
 from slam.pipeline.scale import SceneScale, map_scale, resolve_scale
 from slam.pipeline.settings import EffectiveConfig, fallback_information
-from slam.pipeline.stages import StageSpec, StageStore, fingerprint, stage_fingerprints
+from slam.pipeline.stages import ProgressFn, StageSpec, StageStore, fingerprint, stage_fingerprints
 from slam.pipeline.verify import Verifier
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
 MAP_META = "session_map.json"
 
 # The stages and what each reads (the fingerprints come from this, see stages.StageSpec). A stage
@@ -49,10 +48,11 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # 2: PnP RANSAC capped at 2000 iterations (was 100), which changes the odometry chain
     StageSpec("frames", 2, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
-    StageSpec("scale", 1, (), ("frames",)),
+    StageSpec("scale", 2, (), ("frames",)),  # 2: + the constant-velocity gap errors
     StageSpec("loops", 1, ("session.loop_method", "session.loop_exclude_frames", "session.loop_min_score",
                            "session.verify", "session.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     StageSpec("graph", 1, ("slam.backend", "session.fallback_rot_sigma_rad", "session.fallback_trans_sigma_m",
+                           "session.fallback_gap_rot_rad", "session.fallback_gap_trans_m",
                            "session.verified_sigma_m", "session.verified_sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
     # must not be reused silently by a run that asks for it
@@ -272,7 +272,7 @@ class MapBuilder:
         """The reference's scene depth and frame spacing (``scale.json``, measured once per frame pass)."""
         fp = self.fp["scale"]
         stale = not self.stages.done("scale", fp)
-        sc = map_scale(self.dir, lambda: self.ds, chain.poses(), remeasure=stale)
+        sc = map_scale(self.dir, lambda: self.ds, chain.poses(), remeasure=stale, ok=chain.ok)
         if stale:
             self.stages.mark("scale", fp)
         return sc

@@ -22,10 +22,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # locally consistent (wrong at softmax ~1), so relocalizing needs 16 agreeing matches, not 8:
     # fused ATE 59.8 m -> 2.1 m (odometry alone 90.8 m), reloc recall 0.79 at precision 0.98.
     #
-    # Failed stereo steps at night (103 of 559 frames) are the tracker's constant-velocity guess:
-    # measured error of the n-th failure in a row, rms 0.18 m / 0.3 deg at n = 1, 0.75 m / 2.7 deg
-    # at n = 8, 1.45 m / 6.7 deg at n = 13 (braking and turning while tracking is lost), hence
-    # fallback sigmas 0.15 m / 0.01 rad x n. GPS: the town's fixes (2.1 m reported) share a 1.5 m
+    # Failed odometry steps (the tracker's constant-velocity guess) get sigmas from the day map's
+    # own motion (slam.pipeline.scale.constant_velocity_errors), no longer 0.15 m / 0.01 rad x n
+    # measured on the night query. GPS: the town's fixes (2.1 m reported) share a 1.5 m
     # bias correlated over ~30 s (30 fixes), so as independent measurements they are worth less
     # than reported (up to 2.1 x sqrt(30) ~ 10 m); how much less depends on what else holds the
     # map. Map rmse vs ground truth, GPS floor 3 / 6 / 10 m (growing fallbacks): the whole route
@@ -46,7 +45,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "synthetic": {
         "backend": {"gps_sigma_m": 6.0},
         "session": {"dataset_options": {"width": 256, "height": 192}, "consistency_window": 16,
-                    "fallback_trans_sigma_m": 0.15, "fallback_rot_sigma_rad": 0.01,
                     "lost_after_odometry_failures": 30, "claim_sigma_deg": 9.0,
                     "verification": {"features": "sift", "min_inliers": 13, "ratio": 0.8},
                     "consistency_window_verified": 8, "track_map_every": 1, "verify_every": 10},

@@ -58,6 +58,14 @@ FACTORS: dict[str, float] = {
 # are 240 m apart and independent, and reloc recall at 5 m fell from 0.487 to 0.457.
 NEEDS_MEASURED_DEPTH = frozenset({"session.appearance_spacing_m"})
 NO_DEPTH = "place spacing (no depth sensor)"
+# A failed odometry step is the source's constant-velocity guess. How wrong a run of such guesses
+# gets is a fact of the vehicle's motion: measured on the reference by replaying the guess over
+# every stretch of GAP_STEPS good steps (the trackers guess for at most 10 frames), the
+# GAP_QUANTILE-th percentile of the accumulated error after n guesses. A percentile, not the rms:
+# the error is ~0 on straights and grows with n^2 in turns (one bias, not independent noise), and
+# the claim gate needs the bound that holds in the turns.
+GAP_STEPS = 10
+GAP_QUANTILE = 95.0
 
 
 @dataclass(frozen=True)
@@ -67,6 +75,9 @@ class SceneScale:
     scene_depth_m: float
     place_spacing_m: float
     depth_source: str  # depth image | lidar | stereo | place spacing (no depth sensor)
+    # (GAP_STEPS,) accumulated error of n = 1..GAP_STEPS constant-velocity guesses (rad, m)
+    gap_rot_rad: tuple[float, ...] = ()
+    gap_trans_m: tuple[float, ...] = ()
 
     @property
     def measured_depth(self) -> bool:
@@ -82,6 +93,43 @@ def place_spacing(poses: np.ndarray) -> float:
     d = np.linalg.norm(np.diff(np.asarray(poses)[:, :3, 3], axis=0), axis=1)
     d = d[np.isfinite(d) & (d > 1e-9)]
     return float(np.median(d)) if len(d) else float("nan")
+
+
+def constant_velocity_errors(poses: np.ndarray, ok: np.ndarray | None = None, steps: int = GAP_STEPS,
+                             q: float = GAP_QUANTILE) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(steps,) rotation [rad] and translation [m] errors, the q-th percentile over the traversal,
+    of predicting n = 1..steps steps of the (N, 4, 4) chain by repeating the step before them;
+    only stretches whose steps are all good (``ok`` (N,) bool, the source's verdicts) count."""
+    from scipy.spatial.transform import Rotation
+
+    P = np.asarray(poses, np.float64)
+    rel = np.linalg.inv(P[:-1]) @ P[1:]  # rel[i] = T_i_(i+1)
+    good = np.ones(len(rel), bool) if ok is None else np.asarray(ok, bool)[1:]
+    err_r, err_t = [[] for _ in range(steps)], [[] for _ in range(steps)]
+    for k in range(len(rel) - 1):
+        if not good[k]:
+            continue
+        v, G, A = rel[k], np.eye(4), np.eye(4)
+        for n in range(steps):
+            j = k + 1 + n
+            if j >= len(rel) or not good[j]:
+                break
+            G, A = G @ v, A @ rel[j]
+            E = np.linalg.solve(A, G)
+            err_r[n].append(Rotation.from_matrix(E[:3, :3]).magnitude())
+            err_t[n].append(float(np.linalg.norm(E[:3, 3])))
+    if not err_r[0]:
+        return (), ()
+    out_r, out_t = [], []
+    for n in range(steps):  # a stretch too short for n guesses: the last measured growth goes on
+        if err_r[n]:
+            out_r.append(float(np.percentile(err_r[n], q)))
+            out_t.append(float(np.percentile(err_t[n], q)))
+        else:
+            out_r.append(out_r[-1] + (out_r[-1] - (out_r[-2] if len(out_r) > 1 else 0.0)))
+            out_t.append(out_t[-1] + (out_t[-1] - (out_t[-2] if len(out_t) > 1 else 0.0)))
+    # accumulated errors only grow (a percentile per n need not)
+    return tuple(np.maximum.accumulate(out_r).round(6).tolist()), tuple(np.maximum.accumulate(out_t).round(6).tolist())
 
 
 def _frame_depth(frame, rig) -> tuple[float | None, str]:
@@ -111,9 +159,11 @@ def _frame_depth(frame, rig) -> tuple[float | None, str]:
     return None, ""
 
 
-def measure_scale(dataset, chain_poses: np.ndarray) -> SceneScale:
-    """Scene depth from DEPTH_SAMPLES frames of ``dataset`` and the spacing of its (N, 4, 4) chain."""
+def measure_scale(dataset, chain_poses: np.ndarray, ok: np.ndarray | None = None) -> SceneScale:
+    """Scene depth from DEPTH_SAMPLES frames of ``dataset``; the spacing and the constant-velocity
+    gap errors of its (N, 4, 4) chain (``ok``: (N,) the source's verdict per step)."""
     spacing = place_spacing(chain_poses)
+    gap_r, gap_t = constant_velocity_errors(chain_poses, ok)
     rig = getattr(dataset, "rig", None)
     depths, source = [], ""
     for i in np.unique(np.linspace(0, len(dataset) - 1, DEPTH_SAMPLES).astype(int)):
@@ -122,10 +172,10 @@ def measure_scale(dataset, chain_poses: np.ndarray) -> SceneScale:
             depths.append(z)
             source = src
     if depths:
-        return SceneScale(float(np.median(depths)), spacing, source)
+        return SceneScale(float(np.median(depths)), spacing, source, gap_r, gap_t)
     if not np.isfinite(spacing):
         raise ValueError("the reference neither measures depth nor moves: no scale to derive the gates from")
-    return SceneScale(DEPTH_PER_SPACING * spacing, spacing, NO_DEPTH)
+    return SceneScale(DEPTH_PER_SPACING * spacing, spacing, NO_DEPTH, gap_r, gap_t)
 
 
 def save_scale(map_dir: Path, scale: SceneScale) -> None:
@@ -137,10 +187,15 @@ def load_scale(map_dir: Path) -> SceneScale | None:
     if not path.exists():
         return None
     try:
-        return SceneScale(**json.loads(path.read_text()))
+        raw = json.loads(path.read_text())
+        sc = SceneScale(**{**raw, "gap_rot_rad": tuple(raw.get("gap_rot_rad", ())),
+                           "gap_trans_m": tuple(raw.get("gap_trans_m", ()))})
     except (ValueError, TypeError) as exc:
         log.warning("%s unreadable (%s): measuring the scale again", path, exc)
         return None
+    if "gap_rot_rad" not in raw:
+        return None  # written before the gap errors were measured
+    return sc
 
 
 def _setting(cfg: EffectiveConfig, key: str) -> Any:
@@ -154,23 +209,30 @@ def unresolved(cfg: EffectiveConfig) -> list[str]:
     return [k for k in FACTORS if _setting(cfg, k) is None]
 
 
-def map_scale(map_dir: Path, dataset_fn, poses: np.ndarray, remeasure: bool = False) -> SceneScale:
+def map_scale(map_dir: Path, dataset_fn, poses: np.ndarray, remeasure: bool = False,
+              ok: np.ndarray | None = None) -> SceneScale:
     """The scale kept in ``map_dir`` (``scale.json``), measured from ``dataset_fn()`` and the
-    (N, 4, 4) ``poses`` and saved when it is missing or ``remeasure``."""
+    (N, 4, 4) ``poses`` (``ok``: their steps' verdicts) and saved when it is missing or ``remeasure``."""
     sc = None if remeasure else load_scale(map_dir)
     if sc is None:
-        sc = measure_scale(dataset_fn(), poses)
+        sc = measure_scale(dataset_fn(), poses, ok)
         save_scale(map_dir, sc)
         log.info("%s: scene depth %.3f m (%s), frame spacing %.3f m", map_dir, sc.scene_depth_m, sc.depth_source,
                  sc.place_spacing_m)
     return sc
 
 
-def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveConfig, dict[str, float]]:
-    """``cfg`` with every ``None`` metric setting of ``FACTORS`` derived from ``scale``, and those values."""
+def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveConfig, dict[str, Any]]:
+    """``cfg`` with every ``None`` metric setting of ``FACTORS`` derived from ``scale`` (and the
+    failed-step growth from its gap errors), and those values."""
     guessed = not scale.measured_depth
     derived = {k: 0.0 if guessed and k in NEEDS_MEASURED_DEPTH else round(FACTORS[k] * scale.scene_depth_m, 4)
                for k in unresolved(cfg)}
+    s = cfg.session
+    if s.fallback_gap_rot_rad is None and scale.gap_rot_rad:
+        derived["session.fallback_gap_rot_rad"] = [round(x, 6) for x in scale.gap_rot_rad]
+    if s.fallback_gap_trans_m is None and scale.gap_trans_m:
+        derived["session.fallback_gap_trans_m"] = [round(x, 6) for x in scale.gap_trans_m]
     session = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("session.")}
     backend = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("backend.")}
     out = EffectiveConfig(replace(cfg.slam, backend=replace(cfg.slam.backend, **backend)), replace(cfg.session, **session))

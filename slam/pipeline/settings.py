@@ -87,12 +87,14 @@ class SessionParams:
     lost_after_rejections: int = 15  # consecutive self-consistent matches the estimate contradicts -> lost
     lost_after_distance_m: float | None = None  # travelled without any accepted constraint -> lost
     lost_above_sigma_m: float | None = None  # marginal position sigma above this -> lost
-    # the edge of a failed odometry step (the source's constant-velocity guess): the n-th failed
-    # step in a row gets n x these sigmas, since the guess drifts with the vehicle's acceleration
-    # and turn rate, so its error grows about linearly with n (measured on synthetic-night stereo:
-    # rms 0.18 m / 0.3 deg at n = 1, 1.0 m / 4.2 deg at n = 10; see the synthetic preset)
-    fallback_rot_sigma_rad: float = 0.05
-    fallback_trans_sigma_m: float = 1.5
+    # The edge of a failed odometry step (the source's constant-velocity guess). Explicit sigmas
+    # give the n-th failed step in a row n x these; left None, the step's sigma follows the
+    # reference's measured gap errors (fallback_gap_*: the accumulated error bound after n guesses,
+    # slam.pipeline.scale.constant_velocity_errors), so a gap in a turn is as unsure as turns are.
+    fallback_rot_sigma_rad: float | None = None
+    fallback_trans_sigma_m: float | None = None
+    fallback_gap_rot_rad: list[float] | None = None  # (n,) accumulated bound after 1..n guesses
+    fallback_gap_trans_m: list[float] | None = None
     # --- compute ---------------------------------------------------------------------------------
     # threads (BLAS, OpenMP, torch) in the per-frame loop; None: the libraries' defaults. Its work
     # is small matrix products where a second thread mostly spin-waits: one DeepSeqSLAM query
@@ -122,10 +124,32 @@ class EffectiveConfig:
         return atomic_write_text(path, self.to_yaml())
 
 
+# Without explicit sigmas or a measured gap model (a bare Localizer): the former defaults.
+FALLBACK_ROT_SIGMA_RAD = 0.05
+FALLBACK_TRANS_SIGMA_M = 1.5
+
+
+def _gap_sigma(explicit: float | None, gap: list[float] | None, default: float, n: int) -> float:
+    """Sigma of the n-th failed step in a row: n x ``explicit``; else the growth of the measured
+    accumulated bound ``gap`` (its variance increment, so the chain of n steps sums to gap[n-1];
+    extrapolated linearly past its end); else n x ``default``."""
+    if explicit is not None:
+        return n * float(explicit)
+    if gap:
+        g = list(gap)
+        while len(g) < n:  # past the measured gaps: the accumulated bound keeps its last growth
+            g.append(g[-1] + (g[-1] - (g[-2] if len(g) > 1 else 0.0)))
+        prev = g[n - 2] if n >= 2 else 0.0
+        return float(np.sqrt(max(g[n - 1] ** 2 - prev**2, 1e-12)))
+    return n * default
+
+
 def fallback_information(s: SessionParams, n: int) -> np.ndarray:
-    """(6, 6) information of the n-th (n >= 1) failed odometry step in a row: n x the fallback sigmas."""
+    """(6, 6) information of the n-th (n >= 1) failed odometry step in a row (see SessionParams)."""
     n = max(1, int(n))
-    return np.diag([(n * s.fallback_rot_sigma_rad) ** -2] * 3 + [(n * s.fallback_trans_sigma_m) ** -2] * 3)
+    r = _gap_sigma(s.fallback_rot_sigma_rad, s.fallback_gap_rot_rad, FALLBACK_ROT_SIGMA_RAD, n)
+    t = _gap_sigma(s.fallback_trans_sigma_m, s.fallback_gap_trans_m, FALLBACK_TRANS_SIGMA_M, n)
+    return np.diag([r**-2] * 3 + [t**-2] * 3)
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:

@@ -69,3 +69,58 @@ def test_reloc_radii_follow_the_tolerance_and_keep_the_fixed_ones():
     assert (0.224, 5.0) in others and (2.24, 20.0) in others
     assert {(5.0, 10.0), (1.0, 5.0), (2.0, 5.0), (10.0, 20.0)} <= set(others)
     assert reloc_radii(5.0) == ((5.0, 10.0), ((1.0, 5.0), (2.0, 5.0), (10.0, 20.0)))
+
+
+def _planar_route(yaw_rates: np.ndarray, step: float = 1.0) -> np.ndarray:
+    """(N, 4, 4) poses of a vehicle moving ``step`` m per frame with the given yaw rate per frame."""
+    from scipy.spatial.transform import Rotation
+
+    poses = [np.eye(4)]
+    for w in yaw_rates:
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec([0, 0, w]).as_matrix()
+        T[:3, 3] = [step, 0, 0]
+        poses.append(poses[-1] @ T)
+    return np.stack(poses)
+
+
+def test_constant_velocity_gap_errors_follow_the_motion():
+    """Straight driving: the guess is exact; a turn that starts during the gap: the heading error
+    grows with every guessed step of it, and a route with sharper turns gives larger gap errors."""
+    from slam.pipeline.scale import constant_velocity_errors
+
+    straight = _planar_route(np.zeros(60))
+    r, t = constant_velocity_errors(straight, steps=5)
+    assert max(r) < 1e-9 and max(t) < 1e-9
+    # one 90-degree corner over 10 frames in 60: guessing straight into it misses n x the rate
+    rates = np.zeros(60)
+    rates[30:40] = np.radians(9.0)
+    r, _ = constant_velocity_errors(_planar_route(rates), steps=5, q=100.0)
+    assert r[0] == pytest.approx(np.radians(9.0), rel=1e-4)
+    assert r[3] == pytest.approx(np.radians(9.0) * 4, rel=1e-4)  # 4 guessed steps of a 9 deg/frame turn
+    assert all(np.diff(r) >= 0)
+    sharper = rates * 2
+    r2, _ = constant_velocity_errors(_planar_route(sharper), steps=5, q=100.0)
+    assert r2[2] == pytest.approx(2 * r[2], rel=1e-4)
+    # steps the source failed do not count as measured motion
+    ok = np.ones(61, bool)
+    ok[25:45] = False
+    r3, _ = constant_velocity_errors(_planar_route(rates), ok, steps=5, q=100.0)
+    assert max(r3) < 1e-9
+
+
+def test_gap_errors_become_the_fallback_of_a_session(tmp_path):
+    sc = SceneScale(8.0, 2.7, "stereo", (0.01, 0.03), (0.2, 0.5))
+    cfg, derived = resolve_scale(load_session_config(None), sc)
+    assert cfg.session.fallback_gap_rot_rad == [0.01, 0.03] and cfg.session.fallback_gap_trans_m == [0.2, 0.5]
+    assert derived["session.fallback_gap_rot_rad"] == [0.01, 0.03]
+    # an explicit gap model in the config wins
+    cfg2, _ = resolve_scale(load_session_config(None, {"session": {"fallback_gap_rot_rad": [0.5]}}), sc)
+    assert cfg2.session.fallback_gap_rot_rad == [0.5]
+    # scale.json round trip keeps them; an old scale.json without them is measured again
+    from slam.pipeline.scale import load_scale, save_scale
+
+    save_scale(tmp_path, sc)
+    assert load_scale(tmp_path) == sc
+    (tmp_path / "scale.json").write_text('{"scene_depth_m": 8.0, "place_spacing_m": 2.7, "depth_source": "stereo"}')
+    assert load_scale(tmp_path) is None
