@@ -116,12 +116,13 @@ def build_recognizer(method: str, ds: int, position_frame: str | None, params: d
 
 
 def _image(frame) -> np.ndarray:
-    for name in ("rgb", "left"):
-        if name in frame.images:
-            return frame.images[name]
-    if frame.images:
-        return next(iter(frame.images.values()))
-    raise DatasetError(f"frame {frame.index} carries no image")
+    """The image place recognition looks at: the one rule of ``slam.pipeline.adapters``."""
+    from slam.pipeline.adapters import place_image_name
+
+    name = place_image_name(frame)
+    if name is None:
+        raise DatasetError(f"frame {frame.index} carries no image")
+    return frame.images[name]
 
 
 def default_augment(descriptor: str) -> int:

@@ -35,3 +35,18 @@ def metrics_table(title: str, rows: list[tuple[str, object]]):
 
 
 OptionalPath = Optional[Path]
+
+
+def parse_params(items: list[str], flag: str = "--param") -> dict:
+    """``key=value`` strings -> dict; values parsed as YAML scalars (numbers, true/false, null, lists)."""
+    import yaml
+
+    from slam.errors import ConfigError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value)
+    return out

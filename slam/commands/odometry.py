@@ -7,23 +7,8 @@ from typing import List, Optional
 
 import typer
 
-from slam.commands.common import DataRootOption, console, metrics_table
+from slam.commands.common import DataRootOption, console, metrics_table, parse_params
 from slam.commands.progress import reporter
-
-
-def parse_params(items: list[str]) -> dict:
-    """``key=value`` strings -> dict; values are parsed as YAML scalars (numbers, true/false, null)."""
-    import yaml
-
-    from slam.errors import ConfigError
-
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(f"--param {item!r}: expected KEY=VALUE")
-        out[key.strip()] = yaml.safe_load(value)
-    return out
 
 
 def parse_frames(spec: str | None, n: int) -> list[int] | None:

@@ -38,7 +38,7 @@ def register(app: typer.Typer) -> None:
         """Train DeepSeqSLAM on one reference traversal; writes model.pt, checkpoints/, train.json."""
         import os
 
-        from slam.commands.odometry import parse_params
+        from slam.commands.common import parse_params
         from slam.config import SlamConfig, load_config
         from slam.train_entry import TrainRequest, train_reference
 

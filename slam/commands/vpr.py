@@ -7,23 +7,8 @@ from typing import List, Optional
 
 import typer
 
-from slam.commands.common import DataRootOption, console, metrics_table
+from slam.commands.common import DataRootOption, console, metrics_table, parse_params
 from slam.commands.progress import reporter
-
-
-def _params(items: list[str], flag: str) -> dict:
-    """``key=value`` strings -> dict; values parsed as YAML scalars (numbers, true/false, lists)."""
-    import yaml
-
-    from slam.errors import ConfigError
-
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"{flag} {item!r}: expected KEY=VALUE")
-        out[key.strip()] = yaml.safe_load(value)
-    return out
 
 
 def register(app: typer.Typer) -> None:
@@ -55,8 +40,8 @@ def register(app: typer.Typer) -> None:
 
         opts = VprOptions(
             reference=reference, query=query, method=method, ds=ds, descriptor=descriptor,
-            descriptor_params=_params(descriptor_param, "--descriptor-param"), positions=positions,
-            params=_params(param, "--param"), output=None if output is None else str(output),
+            descriptor_params=parse_params(descriptor_param, "--descriptor-param"), positions=positions,
+            params=parse_params(param, "--param"), output=None if output is None else str(output),
             data_root=None if data_root is None else str(data_root),
             cache_dir="" if no_cache else (None if cache_dir is None else str(cache_dir)),
             tolerance=tolerance, max_distance_m=max_distance, frames=frames, plots=not no_plots, seed=seed,

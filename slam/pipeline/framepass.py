@@ -9,17 +9,16 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from slam.datasets.base import Dataset
 from slam.pipeline.adapters import place_image, thumbnail
 from slam.pipeline.odometry import OdometryChain, OnlineOdometry
+from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
 
 
 @dataclass

@@ -9,7 +9,6 @@ and, where images and calibration allow, when geometric verification finds the r
 from __future__ import annotations
 
 import logging
-from typing import Callable
 
 import numpy as np
 
@@ -17,10 +16,10 @@ from slam.datasets.base import Dataset
 from slam.pipeline.odometry import OdometryChain
 from slam.pipeline.recognition import make_recognizer
 from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
 STAGE = "map: loop closures"
 
 

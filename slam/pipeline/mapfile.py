@@ -9,7 +9,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -17,10 +17,10 @@ from slam.datasets.base import Dataset
 from slam.errors import MapError
 from slam.fileio import atomic_write_json
 from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
 META = "session_map.json"
 STORE = "map"
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -18,10 +17,10 @@ from frontend.base import OdometryStep
 from slam.datasets.base import Dataset, Frame
 from slam.errors import ConfigError, DatasetError
 from slam.pipeline.adapters import information_in_body, odometry_input, step_in_body
+from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
 
 
 @dataclass

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -18,10 +18,10 @@ from slam.errors import ConfigError, MapError
 from slam.fileio import atomic_write_json
 from slam.pipeline.recognition import make_recognizer
 from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
 
-ProgressFn = Callable[[str, int, int], None]
 MODEL_FILE = "deepseqslam.pt"
 INFO_FILE = "place_model.json"
 

@@ -14,7 +14,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -22,15 +22,14 @@ from slam.datasets.registry import default_reference, resolve_spec
 from slam.errors import ConfigError
 from slam.fileio import atomic_write_json
 from slam.pipeline.mapfile import load_session_map
-from slam.pipeline.mapping import build_map, default_map_dir, descriptor_key, open_dataset
-from slam.pipeline.outputs import make_run_dir, safe_name
+from slam.pipeline.mapping import build_map, default_map_dir, open_dataset
+from slam.pipeline.outputs import make_run_dir
 from slam.pipeline.settings import EffectiveConfig
 from slam.pipeline.viewer import ViewerOptions, record_session
+from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
 
-# (stage, done, total[, state]): the localize stage also passes the session's state
-ProgressFn = Callable[..., None]
 
 
 @dataclass

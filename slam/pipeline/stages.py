@@ -13,9 +13,14 @@ import json
 import time
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from slam.fileio import atomic_write_json
+
+
+# How stages report progress: (stage, done, total[, state]); the localize stage adds the session's
+# state. The CLI draws it (slam.commands.progress); library callers may pass None.
+ProgressFn = Callable[..., None]
 
 
 def fingerprint(*parts: Any) -> str:
