@@ -258,7 +258,7 @@ class Localizer(MatchHandling):
     def _check_loss(self, k: int) -> None:
         if self.state is not State.tracking:
             return
-        if self.rejections >= self.s.lost_after_rejections:
+        if self.s.lost_after_rejections is not None and self.rejections >= self.s.lost_after_rejections:
             self._lose(k, f"{self.rejections} consistent matches contradict the estimate")
         elif self.dist_since_accept > self.s.lost_after_distance_m:
             self._lose(k, f"{self.dist_since_accept:.0f} m without an accepted place match")

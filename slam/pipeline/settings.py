@@ -84,7 +84,8 @@ class SessionParams:
     claim_sigma_deg: float = 180.0  # ... and the marginal heading sigma (deg) below this
     # --- tracking loss --------------------------------------------------------------------------
     lost_after_odometry_failures: int = 10  # consecutive failed odometry steps -> lost
-    lost_after_rejections: int = 15  # consecutive self-consistent matches the estimate contradicts -> lost
+    # consecutive self-consistent matches the estimate contradicts -> lost (None: never)
+    lost_after_rejections: int | None = 15
     lost_after_distance_m: float | None = None  # travelled without any accepted constraint -> lost
     lost_above_sigma_m: float | None = None  # marginal position sigma above this -> lost
     # The edge of a failed odometry step (the source's constant-velocity guess). Explicit sigmas
