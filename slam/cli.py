@@ -59,7 +59,13 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in args
     try:
-        app(args=args, prog_name="slam", standalone_mode=False)
+        rv = app(args=args, prog_name="slam", standalone_mode=False)
+        # typer 0.29 turns Ctrl-C inside a command into Exit(130), which non-standalone mode
+        # *returns* (the commands themselves return None)
+        if isinstance(rv, int) and not isinstance(rv, bool) and rv:
+            if rv == 130:
+                print("slam: interrupted; finished stages are kept and the next run resumes", file=sys.stderr)
+            return rv
     # typer 0.29 vendors click (typer._click): its exceptions derive from typer's, not click's.
     except typer.Exit as exc:
         return exc.exit_code

@@ -87,14 +87,14 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
                    progress: ProgressFn | None = None, stage: str = "frames", frames: int | None = None) -> FramePass:
     """Odometry + descriptors + thumbnails of the first ``frames`` frames (default all).
 
-    With ``chunk_dir`` the pass is saved in chunks of CHUNK frames and an interrupted pass resumes
-    at the first missing chunk: a fresh odometry source is primed on the frame before it, so the
-    step into the chunk is measured as usual."""
+    The pass runs in chunks of CHUNK frames, each with a fresh odometry source primed on the frame
+    before it (so the step into the chunk is measured as usual): a chunk is a function of its own
+    frames only. With ``chunk_dir`` every chunk is saved, and an interrupted pass resumes at the
+    first missing chunk with exactly the result of an uninterrupted one."""
     from slam.fileio import atomic_path
 
     n = len(dataset) if frames is None else min(frames, len(dataset))
     parts: list[dict] = []
-    odo: OnlineOdometry | None = None
     for a in range(0, n, CHUNK):
         b = min(n, a + CHUNK)
         path = None if chunk_dir is None else Path(chunk_dir) / f"chunk_{a:08d}.npz"
@@ -102,16 +102,16 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
             try:
                 with np.load(path) as z:
                     parts.append({k: z[k] for k in z.files})
-                odo = None  # the next computed chunk needs a primed source
                 if progress is not None:
                     progress(stage, b, n)
                 continue
             except (OSError, ValueError):
                 log.warning("%s unreadable: recomputing", path)
-        if odo is None:
-            odo = OnlineOdometry(dataset, source, params, n)
-            if a > 0:
-                odo.step(dataset[a - 1])  # prime the tracker; its own step is not used
+        # a fresh source per chunk, also without an interruption (one keyframe restart per CHUNK
+        # frames): a resumed pass cannot differ from an uninterrupted one
+        odo = OnlineOdometry(dataset, source, params, n)
+        if a > 0:
+            odo.step(dataset[a - 1])  # prime the tracker; its own step is not used
         part = _pass_chunk(dataset, odo, descriptor, a, b, progress, stage, n)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
