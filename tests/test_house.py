@@ -53,3 +53,18 @@ def test_wing_package_imports_light(wing):
     code = f"import sys, {wing}; print(','.join(m for m in {HEAVY!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
     assert out.stdout.strip() == "", f"import {wing} pulls in: {out.stdout.strip()}"
+
+
+def test_slam_modules_import_without_cycles():
+    """No import cycle among slam's modules, counting the lazy imports inside functions (an
+    __init__ re-exporting its package's modules and TYPE_CHECKING-only imports aside)."""
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        import code_shape
+    finally:
+        sys.path.pop(0)
+    s = code_shape.shape()
+    assert s["cycles_module_level"] == [] and s["cycles_with_function_imports"] == []
+    assert len(s["modules"]) > 50 and s["modules"]["slam.cli"]["lines"] > 0
+    # the checker sees a cycle when there is one
+    assert code_shape.cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -95,10 +95,9 @@ def _check_model_files(map_dir: Path, recorded: dict[str, dict[str, Any]] | None
 
 def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path, cfg: EffectiveConfig,
                      poses: np.ndarray, D: np.ndarray, axes: tuple[int, int], loops: list[dict],
-                     progress: ProgressFn | None = None) -> None:
+                     dataset_options: dict[str, Any], progress: ProgressFn | None = None) -> None:
     from backend.map_store import MapData, PlaceModelRef, save_map
     from backend.point_cloud import build_point_cloud
-    from slam.pipeline.mapping import dataset_options
 
     thumbs = np.load(map_dir / "thumbnails.npy")
     T_gt_map = gt_alignment(poses, ds)
@@ -125,7 +124,7 @@ def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path
         "format": "slam-session-map-v1",
         "reference": reference,
         "data_root": str(data_root),
-        "dataset_options": dataset_options(reference, cfg),
+        "dataset_options": dataset_options,
         "axes": list(axes),
         "frames": int(len(poses)),
         "descriptor": cfg.slam.descriptor.name,

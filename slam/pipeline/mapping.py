@@ -289,7 +289,8 @@ class MapBuilder:
         if self.stages.done("save", fp) and (self.dir / MAP_META).exists() and recorded_model_files(self.dir) == trained:
             return
         root = resolve_root(self.data_root)
-        save_session_map(self.dir, self.ds, self.reference, root.resolve(), self.cfg, poses, D, axes, loops, self._p)
+        save_session_map(self.dir, self.ds, self.reference, root.resolve(), self.cfg, poses, D, axes, loops,
+                         dataset_options(self.reference, self.cfg), self._p)
         self.stages.mark("save", fp)
         self.ran.append("save")
 

@@ -4,12 +4,14 @@ and the top-down trajectory with place constraints (slam.evaluation.plots)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from slam.fileio import atomic_path
-from slam.pipeline.outputs import PlaceMatchRecord
+
+if TYPE_CHECKING:
+    from slam.pipeline.outputs import PlaceMatchRecord
 
 
 def _plt():
