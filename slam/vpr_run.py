@@ -33,10 +33,11 @@ from typing import Any, Callable
 import numpy as np
 
 from slam.errors import ConfigError, DatasetError
+from loop_closure.registry import recognizers
 
 log = logging.getLogger(__name__)
 
-METHODS = ("deepseqslam", "seqslam", "delta", "diagonal", "single")
+METHODS = tuple(recognizers())  # loop_closure's registry: deepseqslam, seqslam, delta, diagonal, single
 SCORE_MATRIX_MAX_CELLS = 25_000_000  # above this the PNG shows the matches only (no (M, N) matrix)
 # Augmented reference copies for DeepSeqSLAM by descriptor kind: cheap for patchnorm and measured
 # +0.07 AUC at ds=2 on Nordland; ONNX on CPU is ~50 images/s, so none by default.
@@ -89,30 +90,19 @@ def default_cache_dir() -> Path:
 
 
 def build_recognizer(method: str, ds: int, position_frame: str | None, params: dict[str, Any]):
-    """A PlaceRecognizer by name. ``position_frame``: how DeepSeqSLAM uses positions."""
-    if method == "seqslam":
-        from loop_closure.seqslam import SeqSLAM
+    """A PlaceRecognizer by name (loop_closure's registry). ``position_frame``: how a recognizer
+    with a position input (DeepSeqSLAM) uses positions."""
+    from loop_closure.registry import create_recognizer, recognizer_info
 
-        return SeqSLAM(ds=ds, **params)
-    if method == "delta":
-        from loop_closure.delta import DeltaDescriptors
-
-        return DeltaDescriptors(ds=ds, **params)
-    if method == "diagonal":
-        from loop_closure.diagonal import DiagonalMatch
-
-        return DiagonalMatch(ds=ds, **params)
-    if method == "single":
-        from loop_closure.single import SingleFrame
-
-        return SingleFrame(**params)
-    if method == "deepseqslam":
-        try:
-            from loop_closure.deepseqslam import DeepSeqSLAM
-        except ImportError as exc:
-            raise ConfigError(f"--method deepseqslam: loop_closure.deepseqslam is not available ({exc})") from None
-        return DeepSeqSLAM(ds=ds, **{"position_frame": position_frame, **params})
-    raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    try:
+        info = recognizer_info(method)
+    except KeyError:
+        raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}") from None
+    try:
+        extra = {"position_frame": position_frame} if info.positions else {}
+        return create_recognizer(method, ds, **{**extra, **params})
+    except ImportError as exc:
+        raise ConfigError(f"--method {method}: {info.target} is not available ({exc})") from None
 
 
 def _image(frame) -> np.ndarray:
@@ -211,7 +201,9 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     n_q = len(query) if opts.frames is None else min(len(query), opts.frames)
     if n_ref < 2 or n_q < 1:
         raise DatasetError(f"too few frames: reference {n_ref}, query {n_q}")
-    ds = 1 if opts.method == "single" else opts.ds
+    from loop_closure.registry import recognizer_info
+
+    ds = opts.ds if recognizer_info(opts.method).sequence else 1
     tol = tolerance_frames(ds) if opts.tolerance is None else int(opts.tolerance)
     truth = select_truth(ref, query, n_ref, n_q, opts.ground_truth, opts.tolerance, opts.max_distance_m)
 
@@ -224,7 +216,8 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     p_q = _positions(opts.positions, query, n_q, opts.seed + 1)
     params = dict(opts.params)
     fit_kw: dict[str, Any] = {}
-    if opts.method == "deepseqslam":
+    info = recognizer_info(opts.method)
+    if info.augmented:
         copies = opts.augment if opts.augment is not None else int(params.pop("augment", default_augment(opts.descriptor)))
         params.pop("augment", None)
         fit_kw["augmented"] = reference_augmentation(ref, opts.descriptor, opts.descriptor_params, n_ref, copies, opts.seed)
@@ -232,7 +225,7 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
         rec = build_recognizer(opts.method, ds, p_ref.frame, params)
     except TypeError as exc:
         raise ConfigError(f"--param for {opts.method}: {exc}") from None
-    if p_ref.positions is not None and opts.method != "deepseqslam":
+    if p_ref.positions is not None and not info.positions:
         log.info("%s ignores the position input (%s)", opts.method, p_ref.label)
     t0 = time.perf_counter()
     rec.fit(d_ref, p_ref.positions, **fit_kw)

@@ -10,6 +10,8 @@ import typer
 
 from slam.commands.common import DataRootOption, console, metrics_table
 from slam.commands.progress import reporter
+from frontend.registry import available_sources
+from loop_closure.registry import recognizers
 
 DEFAULT_QUERY = "synthetic-night"
 
@@ -50,8 +52,8 @@ def register(app: typer.Typer) -> None:
     @app.command("map")
     def map_cmd(
         sequence: str = typer.Option(..., "--sequence", "-s", help="Reference traversal (name or LOADER:PATH)."),
-        odometry: Optional[str] = typer.Option(None, "--odometry", help="Odometry source (stereo, mono, rgbd, kiss-icp, colmap, dataset, gps)."),
-        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | diagonal | single."),
+        odometry: Optional[str] = typer.Option(None, "--odometry", help=f"Odometry source ({', '.join(available_sources())})."),
+        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help=" | ".join(recognizers()) + "."),
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor (see `slam vpr --help`)."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),
@@ -73,8 +75,8 @@ def register(app: typer.Typer) -> None:
     def run_cmd(
         sequence: str = typer.Option(DEFAULT_QUERY, "--sequence", "-s", help="Query traversal (name or LOADER:PATH)."),
         map_ref: Optional[str] = typer.Option(None, "--map", "-m", help="Reference traversal of the map (default: the sequence's registered reference)."),
-        odometry: Optional[str] = typer.Option(None, "--odometry", help="Odometry source (stereo, mono, rgbd, kiss-icp, colmap, dataset, gps)."),
-        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help="deepseqslam | seqslam | delta | diagonal | single."),
+        odometry: Optional[str] = typer.Option(None, "--odometry", help=f"Odometry source ({', '.join(available_sources())})."),
+        place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help=" | ".join(recognizers()) + "."),
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
         config: Optional[Path] = typer.Option(None, "--config", help="YAML file, one section per component."),

@@ -9,6 +9,7 @@ import typer
 
 from slam.commands.common import DataRootOption, console, metrics_table, parse_params
 from slam.commands.progress import reporter
+from loop_closure.registry import recognizers
 
 
 def register(app: typer.Typer) -> None:
@@ -16,7 +17,7 @@ def register(app: typer.Typer) -> None:
     def vpr(
         reference: str = typer.Option(..., "--reference", "-r", help="Reference sequence (name, LOADER:PATH, folder:DIR)."),
         query: str = typer.Option(..., "--query", "-q", help="Query sequence."),
-        method: str = typer.Option("seqslam", "--method", "-m", help="deepseqslam | seqslam | delta | diagonal | single."),
+        method: str = typer.Option("seqslam", "--method", "-m", help=" | ".join(recognizers()) + "."),
         ds: int = typer.Option(10, "--ds", help="Sequence length (frames)."),
         descriptor: str = typer.Option("patchnorm", "--descriptor", "-d", help="patchnorm | openseqslam | onnx:PATH | torchvision:NAME."),
         descriptor_param: List[str] = typer.Option([], "--descriptor-param", help="Descriptor parameter KEY=VALUE (repeatable)."),

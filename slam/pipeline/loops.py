@@ -26,8 +26,10 @@ STAGE = "map: loop closures"
 def loop_candidates(D: np.ndarray, cfg: EffectiveConfig) -> list[tuple[int, int, float]]:
     """(i, j, score) of frames whose best earlier place (outside the exclusion) is sequence-consistent."""
     s = cfg.session
+    from loop_closure.registry import recognizer_info
+
     method = s.loop_method
-    if method == "deepseqslam":
+    if not recognizer_info(method).self_search:
         method = "seqslam"  # a trained network names reference places, not earlier frames of itself
     rec = make_recognizer(method, cfg.slam.place_recognition.ds, {})
     rec.fit(D, None)

@@ -253,7 +253,9 @@ class MapBuilder:
             return model_dir
         aug = None
         copies = self.cfg.session.augment_copies
-        if copies and self.cfg.slam.place_recognition.method == "deepseqslam":
+        from loop_closure.registry import recognizer_info
+
+        if copies and recognizer_info(self.cfg.slam.place_recognition.method).augmented:
             from slam.vpr_run import reference_augmentation
 
             d = self.cfg.slam.descriptor

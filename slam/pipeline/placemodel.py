@@ -19,6 +19,7 @@ from slam.fileio import atomic_write_json
 from slam.pipeline.recognition import make_recognizer
 from slam.pipeline.settings import EffectiveConfig
 from slam.pipeline.stages import ProgressFn
+from loop_closure.registry import recognizer_info
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ def fit_place_model(cfg: EffectiveConfig, descriptors: np.ndarray, positions: np
     info: dict[str, Any] = {"method": pr.method, "ds": pr.ds, "positions": pr.positions, "params": pr.params}
     if progress is not None:
         progress(stage, 0, 1)
-    if pr.method == "deepseqslam":
+    if recognizer_info(pr.method).trained:  # DeepSeqSLAM, the one trained recognizer
         from loop_closure.deepseqslam import DeepSeqSLAM
 
         kwargs = deepseqslam_kwargs(cfg)
@@ -101,7 +102,7 @@ def load_place_model(model_dir: Path, descriptors: np.ndarray, positions: np.nda
         info["method"], info["ds"]
     except (ValueError, KeyError, TypeError) as exc:
         raise MapError(f"{p}: unreadable place-model record ({exc}); rerun `slam map` to rebuild it") from None
-    if info["method"] == "deepseqslam":
+    if recognizer_info(info["method"]).trained:
         from loop_closure.deepseqslam import DeepSeqSLAM
 
         f = Path(model_dir) / info.get("file", MODEL_FILE)

@@ -5,7 +5,6 @@ Only construction lives here (names -> the wing's classes); the maths is the win
 
 from __future__ import annotations
 
-import importlib
 import logging
 from typing import Any
 
@@ -13,28 +12,26 @@ from slam.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-# method name -> "module:class" of loop_closure (imported when used).
-RECOGNIZERS = {
-    "single": "loop_closure.single:SingleFrame",
-    "seqslam": "loop_closure.seqslam:SeqSLAM",
-    "delta": "loop_closure.delta:DeltaDescriptors",
-    "diagonal": "loop_closure.diagonal:DiagonalMatch",
-    "deepseqslam": "loop_closure.deepseqslam:DeepSeqSLAM",
-}
-
-
 def recognizer_class(method: str):
-    if method not in RECOGNIZERS:
-        raise ConfigError(f"unknown place recognition method {method!r}; choose from {', '.join(RECOGNIZERS)}")
-    module, attr = RECOGNIZERS[method].split(":")
-    return getattr(importlib.import_module(module), attr)
+    """The class of ``method`` from loop_closure's registry (imported on first use)."""
+    from loop_closure.registry import recognizer_info
+
+    try:
+        return recognizer_info(method).load()
+    except KeyError as exc:
+        raise ConfigError(str(exc).strip("'\"")) from None
 
 
 def make_recognizer(method: str, ds: int, params: dict[str, Any] | None = None):
     """A fresh (unfitted) recognizer of ``method`` with sequence length ``ds``."""
-    cls = recognizer_class(method)
+    from loop_closure.registry import create_recognizer, recognizer_info
+
     try:
-        return cls(ds=ds, **(params or {}))
+        recognizer_info(method)
+    except KeyError as exc:
+        raise ConfigError(str(exc).strip("'\"")) from None
+    try:
+        return create_recognizer(method, ds, **(params or {}))
     except TypeError as exc:
         raise ConfigError(f"place_recognition.params for {method}: {exc}") from None
 

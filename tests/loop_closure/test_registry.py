@@ -1,0 +1,35 @@
+"""loop_closure's recognizer registry: every entry builds, and what it declares is what it does."""
+
+import numpy as np
+import pytest
+
+from loop_closure.base import QueryWindow
+from loop_closure.registry import create_recognizer, recognizer_info, recognizers
+
+
+def test_every_recognizer_builds_fits_and_declares_truly():
+    rng = np.random.default_rng(0)
+    ref = rng.normal(size=(40, 16)).astype(np.float32)
+    pos = np.cumsum(np.ones((40, 2)), axis=0)
+    for name, info in recognizers().items():
+        params = {"hidden": 32, "epochs": 1, "whiten": 8} if info.trained else {}
+        if info.positions:
+            params["position_frame"] = "absolute"  # the position input switched on
+        rec = create_recognizer(name, 4, **params)
+        assert info.load() is type(rec)
+        assert getattr(rec, "ds", 1) == (4 if info.sequence else 1), name
+        rec.fit(ref, pos if info.positions else None)
+        m = rec.query(QueryWindow(ref[10:14], pos[10:14] if info.positions else None, 13))
+        assert 0 <= m.ref_idx < len(ref)
+        if info.trained:
+            assert callable(getattr(rec, "save")) and callable(getattr(type(rec), "load")), name
+
+
+def test_the_application_lists_the_registry():
+    from slam.pipeline.recognition import make_recognizer
+    from slam.vpr_run import METHODS
+
+    assert METHODS == tuple(recognizers())
+    assert type(make_recognizer("diagonal", 5)).__name__ == "DiagonalMatch"
+    with pytest.raises(KeyError, match="choose from"):
+        recognizer_info("nope")
