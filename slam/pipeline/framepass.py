@@ -30,6 +30,10 @@ class FramePass:
 
 
 CHUNK = 100
+# Frames a chunk's fresh odometry source sees before the chunk: sources carry state beyond one
+# frame (GPS odometry's heading is the direction of the last move, so one primed frame left it a
+# look-ahead guess: 40-174 deg steps at Nordland's chunk boundaries; kiss-icp's local map).
+PRIME_FRAMES = 3
 CLOUD_EVERY = 10  # frames between the clouds kept for the map's point cloud
 CLOUD_POINTS = 300  # points kept per such frame
 
@@ -87,8 +91,8 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
                    progress: ProgressFn | None = None, stage: str = "frames", frames: int | None = None) -> FramePass:
     """Odometry + descriptors + thumbnails of the first ``frames`` frames (default all).
 
-    The pass runs in chunks of CHUNK frames, each with a fresh odometry source primed on the frame
-    before it (so the step into the chunk is measured as usual): a chunk is a function of its own
+    The pass runs in chunks of CHUNK frames, each with a fresh odometry source primed on the
+    PRIME_FRAMES frames before it (so the step into the chunk is measured as usual): a chunk is a function of its own
     frames only. With ``chunk_dir`` every chunk is saved, and an interrupted pass resumes at the
     first missing chunk with exactly the result of an uninterrupted one."""
     from slam.fileio import atomic_path
@@ -110,8 +114,8 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
         # a fresh source per chunk, also without an interruption (one keyframe restart per CHUNK
         # frames): a resumed pass cannot differ from an uninterrupted one
         odo = OnlineOdometry(dataset, source, params, n)
-        if a > 0:
-            odo.step(dataset[a - 1])  # prime the tracker; its own step is not used
+        for k in range(max(0, a - PRIME_FRAMES), a):
+            odo.step(dataset[k])  # prime the source; these steps belong to the chunk before
         part = _pass_chunk(dataset, odo, descriptor, a, b, progress, stage, n)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
