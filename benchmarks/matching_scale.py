@@ -16,13 +16,26 @@ baselines project the descriptors onto 512 principal axes of the reference (``--
 PCA is fitted in ``fit``, not timed as matching; DeepSeqSLAM whitens its own input, to 64 dims at
 ds=10 with its default ``whiten="auto"``).
 
+FAISS paths (``loop_closure.search``; ``deepseqslam-faiss``, ``single-faiss``): the same fit, then
+``match_topk`` through the FAISS index (``index_build_seconds`` apart), and the exact search of
+the same recognizer in the same process on ``--exact-sample`` query frames (0: all), whose top-1
+it agrees with (``top1_agreement``) and whose time gives ``exact_ratio`` (exact / FAISS seconds,
+extrapolated to all frames when sampled: ``exact_seconds_estimated``). Above ``MAX_FIT_FRAMES``
+(e.g. ``--frames 1000000``) only these run, on the search alone: single-frame retrieval over
+``--frames`` random unit descriptors, DeepSeqSLAM's last layer as a synthetic imprinted-like
+head (unit rows x 30 in 512 dims, N(0, 0.1^2) bias: a trained head's scale) with query states at
+cosine 0.92 to their place's row (what 35,768 random-descriptor windows measure);
+``ms_per_query`` for a batch of the sampled queries and ``ms_per_live_query`` one at a time.
+
     python benchmarks/matching_scale.py --json                 # the full run (heavy: minutes)
     python benchmarks/matching_scale.py --json --frames 4000   # a quick one
+    python benchmarks/matching_scale.py --json --frames 1000000 --dim 256   # FAISS at 1M places
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -30,8 +43,11 @@ import subprocess
 import sys
 import time
 
-METHODS = ("seqslam", "delta", "diagonal", "single", "deepseqslam")
+METHODS = ("seqslam", "delta", "diagonal", "single", "deepseqslam", "single-faiss", "deepseqslam-faiss")
+FAISS_METHODS = ("single-faiss", "deepseqslam-faiss")
 FULL_ROUTE_FRAMES = 35_768
+MAX_FIT_FRAMES = 100_000  # above: the search alone (a fit would hold 2 x frames x dim floats and run minutes)
+LIVE_QUERIES = 200  # one-at-a-time queries timed for ms_per_live_query
 
 
 def _limit_threads(n: int) -> None:
@@ -142,6 +158,141 @@ def _flop_budget(rec, frames: int, ds: int) -> dict:
             "gemm_gflops_measured": round(rate / 1e9, 1), "seconds_at_gemm_rate": round((head + lstm) / rate, 2)}
 
 
+def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: int, pca: int | None,
+              exact_sample: int) -> dict:
+    """A FAISS path, its index build and its exact reference in this process -> the JSON record."""
+    import numpy as np
+
+    if frames > MAX_FIT_FRAMES:
+        return _faiss_search_only(method, frames, dim, threads, seed, exact_sample or 1000)
+    rng = np.random.default_rng(seed)
+    ref = rng.standard_normal((frames, dim), dtype=np.float32)
+    query = ref + 0.5 * rng.standard_normal((frames, dim), dtype=np.float32)
+    if method == "deepseqslam-faiss":
+        import torch
+
+        torch.set_num_threads(threads)
+        from loop_closure.deepseqslam import DeepSeqSLAM
+
+        params = {"epochs": 0, "hidden": 512, "search": "faiss"}
+        rec = DeepSeqSLAM(ds=ds, **params)
+        build = lambda: rec._inference().head_index(rec._search_config())  # noqa: E731
+        exact = lambda ends: rec._topk(query, None, 1, ends)  # noqa: E731
+    else:
+        from loop_closure.single import SingleFrame
+
+        params = {"pca": pca, "search": "faiss"}
+        rec = SingleFrame(**params)
+        build = rec.place_index
+        exact = lambda ends: collect_exact(rec, query, ends)  # noqa: E731
+    t0 = time.perf_counter()
+    rec.fit(ref, None)
+    train_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    index = build()
+    build_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    top = rec.match_topk(query, None, k=1)
+    seconds = time.perf_counter() - t0 + build_s  # what a first match costs, the build included
+    ends = np.arange(frames) if not exact_sample or exact_sample >= frames else \
+        np.sort(rng.choice(frames, exact_sample, replace=False))
+    if method == "deepseqslam-faiss":
+        rec.settings.search = "exact"
+    else:
+        rec.search = dataclasses.replace(rec.search, mode="exact")
+    t0 = time.perf_counter()
+    ex = exact(ends)
+    exact_s = time.perf_counter() - t0
+    est = exact_s * frames / len(ends)
+    out = {"method": method, "frames": frames, "seconds": round(seconds, 2), "index_build_seconds": round(build_s, 2),
+           "ms_per_query": round(1e3 * (seconds - build_s) / frames, 4), "peak_rss_mb": round(_peak_rss_mb(), 1),
+           "train_seconds": round(train_s, 2), "dim": dim, "ds": 1 if method == "single-faiss" else ds,
+           "threads": threads, "params": params, "nlist": index.nlist, "nprobe": index.nprobe,
+           "index_mb": round(index.nbytes / 2**20, 1), "exact_sample": len(ends),
+           "top1_agreement": round(float(np.mean(top.idx[ends, 0] == ex.idx[:, 0])), 4),
+           "top1_hit_rate": round(float(np.mean(top.idx[:, 0] == np.arange(frames))), 4),
+           "exact_seconds_sample": round(exact_s, 2), "exact_seconds_estimated": round(est, 2),
+           "exact_ratio": round(est / seconds, 2)}
+    if method == "deepseqslam-faiss":
+        budget = _flop_budget(rec, frames, ds)
+        lstm = budget["gflop"] - budget["gflop_head"]
+        out.update({"gflop_lstm": round(lstm, 1), "gemm_gflops_measured": budget["gemm_gflops_measured"],
+                    "lstm_seconds_at_gemm_rate": round(lstm / budget["gemm_gflops_measured"], 2)})
+    return out
+
+
+def collect_exact(rec, query, ends):
+    return rec.match_topk(query[ends], None, k=1)
+
+
+def _faiss_search_only(method: str, frames: int, dim: int, threads: int, seed: int, sample: int) -> dict:
+    """--frames above MAX_FIT_FRAMES: the place search alone over ``frames`` places (module doc)."""
+    import numpy as np
+
+    from loop_closure.search import SearchConfig, exact_topk
+
+    rng = np.random.default_rng(seed)
+    cfg = SearchConfig(mode="faiss")
+    s = np.sort(rng.choice(frames, sample, replace=False))
+    t0 = time.perf_counter()
+    if method == "single-faiss":
+        from loop_closure.matching import l2_normalize
+        from loop_closure.single import SingleFrame
+
+        rec = SingleFrame(search=cfg)
+        rec.fit(rng.standard_normal((frames, dim), dtype=np.float32))
+        q = rec._ref[s] + 0.5 / np.sqrt(dim) * rng.standard_normal((sample, dim), dtype=np.float32)
+        search = lambda x: rec.match_topk(x, None, k=1).idx  # noqa: E731
+        build = rec.place_index
+        weights, bias, q = rec._ref, None, l2_normalize(q)
+        params = {"search": "faiss", "dim": dim}
+    else:
+        import torch
+
+        torch.set_num_threads(threads)
+        from loop_closure.deepseqslam.inference import InferenceCache, head_search
+        from loop_closure.deepseqslam.model import DeepSeqNet, ModelConfig
+
+        dim = hidden = 512
+        net = DeepSeqNet(ModelConfig(64, 0, hidden, frames)).eval()
+        w = rng.standard_normal((frames, hidden), dtype=np.float32)
+        w *= 30.0 / np.linalg.norm(w, axis=1, keepdims=True)  # imprinted rows: unit x imprint_scale
+        with torch.no_grad():
+            net.head.weight.copy_(torch.from_numpy(w))
+            net.head.bias.copy_(torch.from_numpy(0.1 * rng.standard_normal(frames, dtype=np.float32)))
+        del w
+        noise = rng.standard_normal((sample, hidden), dtype=np.float32)
+        noise /= np.linalg.norm(noise, axis=1, keepdims=True)
+        weights, bias = net.head.weight.detach().numpy(), net.head.bias.detach().numpy()
+        q = 0.92 * weights[s] / 30.0 + np.sqrt(1 - 0.92 ** 2) * noise  # cosine 0.92 to the own row
+        cache = InferenceCache(net)
+        search = lambda x: head_search(net, torch.from_numpy(x), 1, None, cfg, cache)[0]  # noqa: E731
+        build = lambda: cache.head_index(cfg)  # noqa: E731
+        params = {"search": "faiss", "hidden": hidden, "bias": "N(0, 0.1^2)"}
+    setup_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    index = build()
+    build_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    got = search(q)
+    batch_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(min(LIVE_QUERIES, sample)):
+        search(q[i:i + 1])
+    live_s = (time.perf_counter() - t0) / min(LIVE_QUERIES, sample)
+    t0 = time.perf_counter()
+    want, _ = exact_topk(weights, bias, q, 1)
+    exact_s = time.perf_counter() - t0
+    return {"method": method, "frames": frames, "queries": sample, "dim": dim, "threads": threads, "params": params,
+            "setup_seconds": round(setup_s, 2), "index_build_seconds": round(build_s, 2),
+            "ms_per_query": round(1e3 * batch_s / sample, 3), "ms_per_live_query": round(1e3 * live_s, 3),
+            "exact_ms_per_query": round(1e3 * exact_s / sample, 3), "exact_ratio": round(exact_s / batch_s, 2),
+            "top1_agreement": round(float(np.mean(got[:, 0] == want[:, 0])), 4),
+            "top1_hit_rate": round(float(np.mean(got[:, 0] == s)), 4), "nlist": index.nlist, "nprobe": index.nprobe,
+            "index_mb": round(index.nbytes / 2**20, 1), "peak_rss_mb": round(_peak_rss_mb(), 1),
+            "seconds": round(batch_s, 2)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=FULL_ROUTE_FRAMES, help="reference = query frames")
@@ -154,24 +305,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pca", type=int, default=512,
                     help="baselines project descriptors onto this many principal axes (0: off); DeepSeqSLAM whitens its own input")
     ap.add_argument("--seqslam-metric", default="euclidean", choices=("euclidean", "sad", "cosine"))
+    ap.add_argument("--exact-sample", type=int, default=None,
+                    help=f"FAISS methods: exact search on this many query frames (0: all; default all up to "
+                         f"{FULL_ROUTE_FRAMES} frames, else 1000)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         _limit_threads(a.threads)
-        rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows, a.pca or None)
+        if a.child in FAISS_METHODS:
+            rec = run_faiss(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.pca or None, a.exact_sample)
+        else:
+            rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows,
+                          a.pca or None)
         print(json.dumps(rec), flush=True)
         return 0
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad:
         ap.error(f"unknown methods {bad}; choose from {METHODS}")
-    if "deepseqslam" in methods:
+    if a.frames > MAX_FIT_FRAMES:
+        methods = [m for m in methods if m in FAISS_METHODS]
+    if a.exact_sample is None:
+        a.exact_sample = 0 if a.frames <= FULL_ROUTE_FRAMES else 1000
+    if any(m.startswith("deepseqslam") for m in methods):
         try:
             import loop_closure.deepseqslam  # noqa: F401
         except ImportError as exc:
             print(f"skipping deepseqslam: {exc}", file=sys.stderr)
-            methods.remove("deepseqslam")
+            methods = [m for m in methods if not m.startswith("deepseqslam")]
     env = dict(os.environ)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
         env[var] = str(a.threads)
@@ -179,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         cmd = [sys.executable, __file__, "--child", m, "--frames", str(a.frames), "--dim", str(a.dim), "--ds", str(a.ds),
                "--threads", str(a.threads), "--seed", str(a.seed), "--block-rows", str(a.block_rows),
-               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca)]
+               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca), "--exact-sample", str(a.exact_sample)]
         # A fresh process per method: its peak RSS is that method's alone.
         p = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if p.returncode != 0:
@@ -189,6 +351,10 @@ def main(argv: list[str] | None = None) -> int:
         rec = json.loads(p.stdout.strip().splitlines()[-1])
         if a.json:
             print(json.dumps(rec), flush=True)
+        elif "top1_agreement" in rec:
+            print(f"{rec['method']:18s} {rec['frames']:7d} places  {rec['seconds']:8.2f} s "
+                  f"({rec['ms_per_query']:.3f} ms/query)  agreement {rec['top1_agreement']:.4f}  "
+                  f"exact x{rec['exact_ratio']}  peak {rec['peak_rss_mb']:8.0f} MB", flush=True)
         else:
             print(f"{rec['method']:12s} {rec['frames']:6d} frames  match {rec['seconds']:8.1f} s  "
                   f"peak {rec['peak_rss_mb']:8.0f} MB  (fit {rec['train_seconds']:.1f} s)", flush=True)

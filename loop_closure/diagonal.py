@@ -21,7 +21,7 @@ import logging
 import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
-from loop_closure.matching import DEFAULT_BLOCK_ROWS, row_blocks
+from loop_closure.matching import DEFAULT_BLOCK_ROWS, TopKMatches, collect_topk, row_blocks
 from loop_closure.single import SingleFrame
 
 log = logging.getLogger(__name__)
@@ -91,6 +91,12 @@ class DiagonalMatch(SingleFrame):
             # for any block much taller than ds.
             lo = max(0, a - self.ds + 1)
             yield a, diagonal_means(q[lo:b] @ ref.T, self.ds, lo, (a, b))
+
+    def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
+        """(M, D) -> the k best reference places per query frame, exact, streamed in blocks. (Not
+        single-frame retrieval's FAISS search: a diagonal mean is an inner product of stacked
+        ds-frame windows, an index ds times the reference's size.)"""
+        return collect_topk(self._blocks(descriptors), len(descriptors), k)
 
     def query(self, window: QueryWindow) -> PlaceMatch:
         """The best place for the newest frame of ``window`` (its last ds frames form the sequence;

@@ -68,30 +68,68 @@ def _gate_rows(net: DeepSeqNet, w: torch.Tensor) -> torch.Tensor:
     return out
 
 
+@dataclass(frozen=True)
+class PreparedLSTM:
+    """The LSTM's weights in ``window_states``' layout, made once per set of weights: the row
+    gather of ``_gate_rows`` copies the whole (4H, H) recurrent matrix (64 MB at H = 2048, ~16 ms),
+    which per live query cost more than the window's arithmetic.
+
+    w_in_t: (D, 4H) descriptor input weights, transposed, contiguous; w_pos_t: (P, 4H) or None
+    (no position input); w_hh_t: (H, 4H) recurrent weights, transposed, contiguous; bias: (4H,)
+    the two PyTorch biases summed. All float32 on the network's device."""
+
+    w_in_t: torch.Tensor
+    w_pos_t: torch.Tensor | None
+    w_hh_t: torch.Tensor
+    bias: torch.Tensor
+
+
 @torch.no_grad()
-def input_projection(net: DeepSeqNet, frame_feats: torch.Tensor) -> torch.Tensor:
-    """W_ih d + b of every frame, gates in ``window_states``' order: (M, D) -> (M, 4H)."""
+def prepare_lstm(net: DeepSeqNet) -> PreparedLSTM:
     lstm, d = net.lstm, net.cfg.descriptor_dim
-    bias = _gate_rows(net, lstm.bias_ih_l0 + lstm.bias_hh_l0)
-    return torch.addmm(bias, frame_feats, _gate_rows(net, lstm.weight_ih_l0[:, :d]).t())
+    w_pos = _gate_rows(net, lstm.weight_ih_l0[:, d:]).t().contiguous() if net.cfg.position_dim else None
+    return PreparedLSTM(_gate_rows(net, lstm.weight_ih_l0[:, :d]).t().contiguous(), w_pos,
+                        _gate_rows(net, lstm.weight_hh_l0).t().contiguous(),
+                        _gate_rows(net, lstm.bias_ih_l0 + lstm.bias_hh_l0).contiguous())
+
+
+@torch.no_grad()
+def input_projection(net: DeepSeqNet, frame_feats: torch.Tensor, prep: PreparedLSTM | None = None) -> torch.Tensor:
+    """W_ih d + b of every frame, gates in ``window_states``' order: (M, D) -> (M, 4H)."""
+    prep = prepare_lstm(net) if prep is None else prep
+    return torch.addmm(prep.bias, frame_feats, prep.w_in_t)
+
+
+def lstm_cell(gates: torch.Tensor, c: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """One LSTM step from the gate pre-activations (B, 4H) in ``window_states``' order (overwritten)
+    and the cell state (B, H) (None: the window's first step, c_0 = 0; updated in place) ->
+    (h, c), both (B, H)."""
+    gates.sigmoid_()
+    i, f, o, g = gates.chunk(4, dim=1)  # g holds sigmoid(2x): tanh(x) = 2 g - 1
+    if c is None:
+        c = i * g.mul_(2.0).sub_(1.0)
+    else:
+        c.mul_(f).addcmul_(i, g, value=2.0).sub_(i)  # c f + i (2 g - 1)
+    s = torch.sigmoid(c * 2.0)
+    return s.mul_(o).mul_(2.0).sub_(o), c  # o tanh(c)
 
 
 @torch.no_grad()
 def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
-                  window_pos: torch.Tensor | None = None) -> torch.Tensor:
+                  window_pos: torch.Tensor | None = None, prep: PreparedLSTM | None = None) -> torch.Tensor:
     """Last hidden state (B, H) of every window, the same numbers as ``net.lstm`` (inference only).
 
     xp: (M, 4H) ``input_projection`` of the traversal's frames; idx: (B, T) int64 frame indices
-    of each window; window_pos: (B, T, P) position features of each window or None.
+    of each window; window_pos: (B, T, P) position features of each window or None; prep: the
+    network's ``prepare_lstm`` (made here when None).
     Why not ``nn.LSTM``: sliding windows share frames, so the input projection W_ih d is computed
     once per frame (M rows) instead of once per window step (B x T rows), the first step skips
     the recurrent product (h_0 = 0), and a window can be scored alone (``DeepSeqSLAM.query``).
     Measured with ``head_topk``: a whole match is 1.2x faster than ``nn.LSTM`` + ``nn.Linear`` +
     softmax on the same windows (benchmarks/matching_scale.py, ``speedup_vs_nn_lstm``; the
     classifier dominates at 35,768 places)."""
-    d = net.cfg.descriptor_dim
-    w_hh_t = _gate_rows(net, net.lstm.weight_hh_l0).t()
-    w_pos = _gate_rows(net, net.lstm.weight_ih_l0[:, d:]).t() if window_pos is not None else None
+    prep = prepare_lstm(net) if prep is None else prep
+    w_hh_t, w_pos = prep.w_hh_t, prep.w_pos_t if window_pos is not None else None
     h = c = None
     b = idx.shape[0]
     # windows ending at consecutive frames (the usual case) read consecutive rows of xp at every
@@ -108,14 +146,7 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
                 gates.addmm_(h, w_hh_t)
         if w_pos is not None:
             gates.addmm_(window_pos[:, t], w_pos)
-        gates.sigmoid_()
-        i, f, o, g = gates.chunk(4, dim=1)  # g holds sigmoid(2x): tanh(x) = 2 g - 1
-        if c is None:
-            c = i * g.mul_(2.0).sub_(1.0)
-        else:
-            c.mul_(f).addcmul_(i, g, value=2.0).sub_(i)  # c f + i (2 g - 1)
-        s = torch.sigmoid(c * 2.0)
-        h = s.mul_(o).mul_(2.0).sub_(o)  # o tanh(c)
+        h, c = lstm_cell(gates, c)
     return h
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from loop_closure.base import PlaceMatch, QueryWindow
 from loop_closure.matching import TopKMatches
+from loop_closure.deepseqslam.motion import DEFAULT_MOTION_SIGMA_M, motion_logits  # noqa: F401 (re-exported)
 from loop_closure.deepseqslam.windows import window_shapes
 
 log = logging.getLogger(__name__)
@@ -47,21 +48,6 @@ DEFAULT_POSITION_SCALE = {"absolute": 1.0, "relative": 1000.0}
 # frames, no copies, ds 2 gt: gain 0 -> 0.40). Exact-place train accuracy falls with the gain
 # (0.76 / 0.75 / 0.69 / 0.57 at ds 2): steeper steps tie neighbouring frames, e.g. station stops.
 DEFAULT_POSITION_GAIN = 10.0
-# Window-shape likelihood for relative (odometry) positions: the logits get
-# -|s_q - s_r|^2 / (2 sigma^2 ds), s = the window's path relative to its first frame, chord along
-# +x (``windows.relative_to_window``), sigma in metres RMS per window point. Nordland
-# summer->winter, full route, simulated wheel odometry x 1 / 2 / 4 / 8 its default noise
-# (``slam.positions.OdometryNoise``), AUC (vision alone: ds 2 0.201, ds 10 0.473):
-#   ds 10: sigma 5 m 0.909 / 0.836 / 0.469 / 0.117; 10 m 0.872 / 0.847 / 0.639 / 0.273;
-#          20 m 0.796 / 0.787 / 0.721 / 0.471
-#   ds 2:  sigma 5 m 0.334 / 0.304 / 0.234 / 0.150; 10 m 0.298 / 0.291 / 0.263 / 0.206
-# 10 m never fell below vision alone up to x4 noise: the default; set it to your odometry's error
-# over a window. "auto" calibrates sigma per query window from its best-fitting reference shape,
-# 2 sigma_q^2 = min_r |s_q - s_r|^2 / (MOTION_AUTO_K ds) (at least 1 m^2): at ds 10 0.916 / 0.844
-# / 0.731 / 0.548, but at ds 2 (one step length: many windows fit it exactly) 0.196, below vision.
-DEFAULT_MOTION_SIGMA_M = 10.0
-MOTION_AUTO_K = 2.0
-MOTION_FLOOR_M2 = 1.0
 
 
 @dataclass
@@ -92,23 +78,9 @@ class DeepSeqSLAMSettings:
     imprint: bool | None = None
     imprint_scale: float = 30.0
     motion_sigma_m: float | str | None = None  # relative positions: window-shape term, metres or "auto"; 0: off
+    search: str = "auto"  # place search over the last layer: exact | faiss | auto (loop_closure.search)
+    search_params: dict = field(default_factory=dict)  # loop_closure.search.SearchConfig fields
     extra: dict = field(default_factory=dict)
-
-
-def motion_logits(q_shapes, ref_shapes, ref_sq, ds: int, sigma: float | str):
-    """The motion term (B, N) torch float32 of query window shapes (B, 2 ds) against reference
-    window shapes (N, 2 ds) (``windows.window_shapes``; ref_sq = their squared norms (N,)):
-    -|s_q - s_r|^2 / (2 sigma^2 ds), sigma in metres or "auto" (see DEFAULT_MOTION_SIGMA_M).
-    One (B, 2ds) x (2ds, N) product: negligible beside the classifier's (B, H) x (H, N)."""
-    import torch
-
-    d2 = torch.addmm(ref_sq[None, :] + (q_shapes * q_shapes).sum(dim=1, keepdim=True), q_shapes, ref_shapes.t(),
-                     alpha=-2.0)
-    d2.clamp_(min=0.0).div_(ds)  # mean squared distance per window point
-    if sigma == "auto":  # 2 sigma_q^2 = max(best / K, floor)
-        best = d2.min(dim=1, keepdim=True).values.clamp_(min=MOTION_AUTO_K * MOTION_FLOOR_M2)
-        return d2.div_(best.div_(-MOTION_AUTO_K))
-    return d2.mul_(-1.0 / (2.0 * float(sigma) ** 2))
 
 
 def _non_negative(x) -> bool:
@@ -164,6 +136,7 @@ class DeepSeqSLAM:
             s.integrator_init = 0.3
         if s.epochs is None:
             s.epochs = 0 if s.imprint else 30
+        self._search_config()  # validates search / search_params
         self.ds = ds
         self.checkpoint_dir = None if checkpoint_dir is None else str(checkpoint_dir)
         self.resume = resume
@@ -174,6 +147,7 @@ class DeepSeqSLAM:
         self.norm = None
         self.ref_shapes: np.ndarray | None = None  # (N, 2 ds) reference window shapes (motion term)
         self.train_result = None
+        self._cache = None  # inference.InferenceCache of self.net: prepared weights, live stream, place index
 
     # -- preprocessing --------------------------------------------------------------------------
     def _fit_features(self, d: np.ndarray) -> None:
@@ -242,6 +216,7 @@ class DeepSeqSLAM:
             raise ValueError(f"descriptors must be (N, D) with N >= 2, got {d.shape}")
         s = self.settings
         p = self._check_positions(positions, len(d), "fit")
+        self._cache = None
         self._fit_features(d)
         bank = self._features(d)[None]
         if augmented is not None:
@@ -270,6 +245,19 @@ class DeepSeqSLAM:
         if self.net is None:
             raise RuntimeError("DeepSeqSLAM: call fit() or load() first")
 
+    def _search_config(self):
+        from loop_closure.search import SearchConfig
+
+        return SearchConfig.of(self.settings.search, self.settings.search_params)
+
+    def _inference(self):
+        """The network's inference cache (made on first use, remade for a new network)."""
+        from loop_closure.deepseqslam.inference import InferenceCache
+
+        if self._cache is None or self._cache.net is not self.net:
+            self._cache = InferenceCache(self.net)
+        return self._cache
+
     def _states(self, descriptors: np.ndarray, positions: np.ndarray | None, ends: np.ndarray | None = None,
                 use_motion: bool = True):
         """Yield (row_start, last hidden states (B, H), motion logits (B, N) or None) of the windows
@@ -295,7 +283,7 @@ class DeepSeqSLAM:
             shapes = torch.from_numpy(self.ref_shapes).to(dev)
             shapes_sq = (shapes * shapes).sum(dim=1)
         for a, idx, h in window_state_blocks(self.net, self._features(d), p, self.norm, self.ds, dev,
-                                             self.block_rows, ends):
+                                             self.block_rows, ends, self._inference().lstm()):
             motion = None
             if shapes is not None:
                 sq = torch.from_numpy(window_shapes(p, self.ds, idx)).to(dev)
@@ -330,35 +318,63 @@ class DeepSeqSLAM:
 
     def match_topk(self, descriptors: np.ndarray, positions: np.ndarray | None = None, k: int = 10) -> TopKMatches:
         """Top-k places per query frame without holding (M, N): blocks of ``block_rows`` rows;
-        scores = softmax probabilities, confidence = top-1 probability."""
+        scores = softmax probabilities, confidence = top-1 probability (with the FAISS search: the
+        softmax over the retrieved candidates, see ``inference``)."""
         return self._topk(descriptors, positions, k)
 
     def _topk(self, descriptors: np.ndarray, positions: np.ndarray | None, k: int, ends: np.ndarray | None = None,
               use_motion: bool = True) -> TopKMatches:
-        from loop_closure.deepseqslam.model import head_topk
-
         m = len(descriptors) if ends is None else len(ends)
         idx = np.zeros((m, min(k, self.places)), np.int64)
         sc = np.zeros(idx.shape, np.float32)
         for a, h, motion in self._states(descriptors, positions, ends, use_motion):
-            bi, bs = head_topk(self.net, h, k, motion)
-            idx[a:a + len(h)], sc[a:a + len(h)] = bi.cpu().numpy(), bs.cpu().numpy()
+            idx[a:a + len(h)], sc[a:a + len(h)] = self._head_search(h, k, motion)
         return TopKMatches(idx, sc, sc[:, 0].astype(np.float64))
+
+    def _head_search(self, h, k: int, motion=None) -> tuple[np.ndarray, np.ndarray]:
+        from loop_closure.deepseqslam.inference import head_search
+
+        return head_search(self.net, h, k, motion, self._search_config(), self._inference())
 
     def query(self, window: QueryWindow) -> PlaceMatch:
         """The place named by one window (ds, D) (shorter windows are padded with their first frame
-        and get no motion term); only the window ending at the last frame is scored."""
+        and get no motion term); only the window ending at the last frame is scored. Without
+        positions or with absolute ones its state is streamed (``inference.WindowStream``: when the
+        window is the previous one moved a frame on, one step of the windows in flight)."""
+        self._need_fit()
         d = np.asarray(window.descriptors, dtype=np.float32)
-        if d.ndim != 2 or len(d) == 0:
-            raise ValueError(f"query window {window.query_idx}: descriptors must be (T >= 1, D), got {d.shape}")
+        if d.ndim != 2 or len(d) == 0 or d.shape[1] != len(self.mean):
+            raise ValueError(f"query window {window.query_idx}: descriptors must be (T >= 1, {len(self.mean)}), "
+                             f"got {d.shape}")
         p = None if window.positions is None else np.asarray(window.positions)
         full = len(d) >= self.ds
         if not full:
             pad = self.ds - len(d)
             d = np.concatenate([np.repeat(d[:1], pad, 0), d])
             p = None if p is None else np.concatenate([np.repeat(p[:1], pad, 0), p])
-        top = self._topk(d[-self.ds:], None if p is None else p[-self.ds:], 1, np.array([self.ds - 1]), full)
-        return PlaceMatch(int(window.query_idx), int(top.idx[0, 0]), float(top.confidence[0]))
+        d, p = d[-self.ds:], None if p is None else p[-self.ds:]
+        if self.settings.position_frame == "relative":  # per-window position features: no stream
+            top = self._topk(d, p, 1, np.array([self.ds - 1]), full)
+            return PlaceMatch(int(window.query_idx), int(top.idx[0, 0]), float(top.confidence[0]))
+        p = self._check_positions(p, len(d), "query")
+        raw = d.astype(np.float64) if p is None else np.concatenate([d.astype(np.float64), p], axis=1)
+        h = self._inference().stream(self.ds).state(raw, self._gate_inputs)
+        idx, prob = self._head_search(h, 1)
+        return PlaceMatch(int(window.query_idx), int(idx[0, 0]), float(prob[0, 0]))
+
+    def _gate_inputs(self, raw: np.ndarray):
+        """Gate pre-activations (n, 4H) torch of frames' raw inputs (n, D [+ 2 positions]): what
+        ``model.input_projection`` (+ the position input) gives each frame of a window."""
+        import torch
+
+        prep = self._inference().lstm()
+        dev = prep.bias.device
+        dim = len(self.mean)
+        feats = torch.from_numpy(self._features(raw[:, :dim])).to(dev)
+        xp = torch.addmm(prep.bias, feats, prep.w_in_t)
+        if raw.shape[1] > dim:  # absolute positions: the same features in every window
+            xp.addmm_(torch.from_numpy(self.norm(raw[None, :, dim:])[0]).to(dev), prep.w_pos_t)
+        return xp
 
     # -- persistence ----------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:

@@ -293,17 +293,19 @@ def train_accuracy(net: DeepSeqNet, desc: np.ndarray, positions: np.ndarray | No
 @torch.no_grad()
 def window_state_blocks(net: DeepSeqNet, feats: np.ndarray, positions: np.ndarray | None,
                         norm: PositionNormalizer | None, ds: int, dev: torch.device, block: int = 1024,
-                        ends: np.ndarray | None = None):
+                        ends: np.ndarray | None = None, prep=None):
     """Yield (start, idx (B, ds) window frame indices, last hidden states (B, H)) of the windows
     ending at every frame of feats (N, D), or at the frames ``ends``, in blocks of ``block``
-    windows (``model.window_states``; positions (N, 2) metres, turned into features by ``norm``)."""
-    from loop_closure.deepseqslam.model import input_projection, window_states
+    windows (``model.window_states``; positions (N, 2) metres, turned into features by ``norm``;
+    prep: the network's ``model.prepare_lstm``, made here when None)."""
+    from loop_closure.deepseqslam.model import input_projection, prepare_lstm, window_states
     from loop_closure.deepseqslam.windows import window_indices
 
     n = len(feats)
     ends = np.arange(n) if ends is None else np.asarray(ends, dtype=np.int64)
-    xp = input_projection(net, torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32)).to(dev))
+    prep = prepare_lstm(net) if prep is None else prep
+    xp = input_projection(net, torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32)).to(dev), prep)
     for a in range(0, len(ends), block):
         idx = window_indices(n, ds, ends[a:a + block])
         pos = None if positions is None or norm is None else torch.from_numpy(norm(positions[idx])).to(dev)
-        yield a, idx, window_states(net, xp, torch.from_numpy(idx).to(dev), pos)
+        yield a, idx, window_states(net, xp, torch.from_numpy(idx).to(dev), pos, prep)
