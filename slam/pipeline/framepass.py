@@ -30,10 +30,6 @@ class FramePass:
 
 
 CHUNK = 100
-# Frames a chunk's fresh odometry source sees before the chunk: sources carry state beyond one
-# frame (GPS odometry's heading is the direction of the last move, so one primed frame left it a
-# look-ahead guess: 40-174 deg steps at Nordland's chunk boundaries; kiss-icp's local map).
-PRIME_FRAMES = 3
 CLOUD_EVERY = 10  # frames between the clouds kept for the map's point cloud
 CLOUD_POINTS = 300  # points kept per such frame
 
@@ -91,14 +87,18 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
                    progress: ProgressFn | None = None, stage: str = "frames", frames: int | None = None) -> FramePass:
     """Odometry + descriptors + thumbnails of the first ``frames`` frames (default all).
 
-    The pass runs in chunks of CHUNK frames, each with a fresh odometry source primed on the
-    PRIME_FRAMES frames before it (so the step into the chunk is measured as usual): a chunk is a function of its own
-    frames only. With ``chunk_dir`` every chunk is saved, and an interrupted pass resumes at the
-    first missing chunk with exactly the result of an uninterrupted one."""
+    With ``chunk_dir`` the pass is saved in chunks of CHUNK frames and an interrupted pass resumes
+    at the first missing chunk: a fresh odometry source is primed on the frame before it, so the
+    step into the chunk is measured as usual (the tracker's keyframe restarts there, so the steps
+    just after the resume point differ slightly from an uninterrupted pass). A fresh source for
+    every chunk would make resumed and uninterrupted passes identical, but a source's state is
+    more than a few frames: on Nordland a GPS gap across a chunk start turned "resumed after a gap"
+    (a failed step) into a fresh "first fix", and the session fell apart (> 24 tracking losses)."""
     from slam.fileio import atomic_path
 
     n = len(dataset) if frames is None else min(frames, len(dataset))
     parts: list[dict] = []
+    odo: OnlineOdometry | None = None
     for a in range(0, n, CHUNK):
         b = min(n, a + CHUNK)
         path = None if chunk_dir is None else Path(chunk_dir) / f"chunk_{a:08d}.npz"
@@ -106,16 +106,16 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
             try:
                 with np.load(path) as z:
                     parts.append({k: z[k] for k in z.files})
+                odo = None  # the next computed chunk needs a primed source
                 if progress is not None:
                     progress(stage, b, n)
                 continue
             except (OSError, ValueError):
                 log.warning("%s unreadable: recomputing", path)
-        # a fresh source per chunk, also without an interruption (one keyframe restart per CHUNK
-        # frames): a resumed pass cannot differ from an uninterrupted one
-        odo = OnlineOdometry(dataset, source, params, n)
-        for k in range(max(0, a - PRIME_FRAMES), a):
-            odo.step(dataset[k])  # prime the source; these steps belong to the chunk before
+        if odo is None:
+            odo = OnlineOdometry(dataset, source, params, n)
+            if a > 0:
+                odo.step(dataset[a - 1])  # prime the tracker; its own step is not used
         part = _pass_chunk(dataset, odo, descriptor, a, b, progress, stage, n)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)

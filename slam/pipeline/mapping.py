@@ -45,9 +45,9 @@ MAP_META = "session_map.json"
 # The stages and what each reads (the fingerprints come from this, see stages.StageSpec). A stage
 # whose code changes its products for the same inputs bumps its version.
 MAP_STAGES: tuple[StageSpec, ...] = (
-    # 2: PnP RANSAC capped at 2000 iterations (was 100); 4: a fresh source per chunk of the pass,
-    # primed on the PRIME_FRAMES frames before it
-    StageSpec("frames", 4, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
+    # 2: PnP RANSAC capped at 2000 iterations (was 100); 5: back to one source for the whole pass
+    # (3-4, a fresh source per chunk, broke the Nordland session, see framepass.run_frame_pass)
+    StageSpec("frames", 5, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
     StageSpec("scale", 2, (), ("frames",)),  # 2: + the constant-velocity gap errors
     StageSpec("loops", 1, ("session.loop_method", "session.loop_exclude_frames", "session.loop_min_score",
