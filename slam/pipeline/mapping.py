@@ -52,7 +52,7 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     StageSpec("scale", 2, (), ("frames",)),  # 2: + the constant-velocity gap errors
     StageSpec("loops", 1, ("session.loop_method", "session.loop_exclude_frames", "session.loop_min_score",
                            "session.verify", "session.consistency_window", "slam.place_recognition.ds"), ("frames",)),
-    StageSpec("graph", 1, ("slam.backend", "session.fallback_rot_sigma_rad", "session.fallback_trans_sigma_m",
+    StageSpec("graph", 2, (  # 2: failed steps never surer than the first guess"slam.backend", "session.fallback_rot_sigma_rad", "session.fallback_trans_sigma_m",
                            "session.fallback_gap_rot_rad", "session.fallback_gap_trans_m",
                            "session.verified_sigma_m", "session.verified_sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it

@@ -133,7 +133,7 @@ FALLBACK_TRANS_SIGMA_M = 1.5
 def _gap_sigma(explicit: float | None, gap: list[float] | None, default: float, n: int) -> float:
     """Sigma of the n-th failed step in a row: n x ``explicit``; else the growth of the measured
     accumulated bound ``gap`` (its variance increment, so the chain of n steps sums to gap[n-1];
-    extrapolated linearly past its end); else n x ``default``."""
+    extrapolated linearly past its end; at least gap[0]); else n x ``default``."""
     if explicit is not None:
         return n * float(explicit)
     if gap:
@@ -141,7 +141,9 @@ def _gap_sigma(explicit: float | None, gap: list[float] | None, default: float, 
         while len(g) < n:  # past the measured gaps: the accumulated bound keeps its last growth
             g.append(g[-1] + (g[-1] - (g[-2] if len(g) > 1 else 0.0)))
         prev = g[n - 2] if n >= 2 else 0.0
-        return float(np.sqrt(max(g[n - 1] ** 2 - prev**2, 1e-12)))
+        # never surer than the first guess: a bound that stops growing (rotation errors saturate
+        # at pi for a source whose guesses are wild) must not make a guessed step near-rigid
+        return float(max(np.sqrt(max(g[n - 1] ** 2 - prev**2, 0.0)), g[0]))
     return n * default
 
 

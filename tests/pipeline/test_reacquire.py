@@ -100,6 +100,10 @@ def test_fallback_from_the_measured_gap_errors_sums_to_the_bound():
     np.testing.assert_allclose(cum[:3, 0], gap_r, rtol=1e-9)
     np.testing.assert_allclose(cum[:3, 1], gap_t, rtol=1e-9)
     np.testing.assert_allclose(cum[3:, 0], [0.09, 0.12], rtol=1e-9)  # linear growth of the last step
+    # a bound that stops growing (rotation saturating at pi) never makes a guessed step surer
+    # than the first one
+    s3 = load_session_config(None, {"session": {"fallback_gap_rot_rad": [1.6, 2.7, 2.7, 2.7]}}).session
+    assert [np.sqrt(1 / fallback_information(s3, n)[0, 0]) for n in (3, 4, 6)] == pytest.approx([1.6] * 3)
     # an explicit sigma still wins over the measured model
     s2 = load_session_config(None, {"session": {"fallback_gap_rot_rad": gap_r, "fallback_rot_sigma_rad": 0.5}}).session
     assert np.sqrt(1 / fallback_information(s2, 2)[0, 0]) == pytest.approx(1.0)
