@@ -47,6 +47,7 @@ class TrainConfig:
     position_scale_jitter: float = 0.0
     forget_bias: float = 0.0
     integrator_init: float = 0.0
+    integrator_layout: str = "rotation"  # rotation | slots (see integrator_init)
     position_gain: float = 0.0
     imprint: bool = False
     imprint_scale: float = 30.0
@@ -102,24 +103,51 @@ def build_inputs(bank: np.ndarray, idx: np.ndarray, aug: np.ndarray | None = Non
     return np.concatenate([x, norm(window_positions)], axis=2).astype(np.float32)
 
 
-def integrator_init(net: DeepSeqNet, gain: float, seed: int) -> None:
+INTEGRATOR_LAYOUTS = ("rotation", "slots")
+
+
+def integrator_init(net: DeepSeqNet, gain: float, seed: int, layout: str = "rotation", ds: int = 1) -> None:
     """Start the LSTM as a near-linear sequence embedder: input/output gates open (bias +6), forget
-    gate closed (bias -6), cell input g = tanh(gain * U x_t + Q h_{t-1}) with U orthonormal columns
-    and Q a random rotation. Then h_T ~ sum_k Q^k U x_{T-k}: each frame of the window lands in its
-    own rotated copy of the input space, so <h_query, h_ref> ~ sum of per-frame similarities
-    (SeqSLAM's diagonal sum) rather than the similarity of summed frames (measured on Nordland
-    summer->winter, 1200 places, ds = 10: AUC 0.44 vs 0.12 for summed inputs)."""
+    gate closed (bias -6), cell input g = tanh(gain * U x_t + Q h_{t-1}). Then h_T ~ sum_k Q^k U
+    x_{T-k}: each frame of the window lands in its own copy of the input space, so <h_query, h_ref>
+    ~ sum of per-frame similarities (SeqSLAM's diagonal sum) rather than the similarity of summed
+    frames (measured on Nordland summer->winter, 1200 places, ds = 10: AUC 0.44 vs 0.12).
+
+    layout "rotation": U orthonormal columns, Q a random rotation. The copies are only nearly
+    orthogonal: <Q^k U x, Q^l U x'> adds cross terms of relative size ~ 1/sqrt(H) per frame pair,
+    ds (ds - 1) of them per window, and with ds x d_in > H the copies must overlap.
+    layout "slots": U a random rotation into units 0 .. d_in - 1 and Q a shift by d_in units (a
+    permutation), so frame T-k sits in units [k d_in, (k + 1) d_in) alone and <h_q, h_r> is the
+    diagonal sum without cross terms: the window's state is the ds frames side by side. It needs
+    ds x d_in <= H (otherwise: the rotation layout, logged). The gain is scaled by sqrt(d_in / H),
+    the per-unit size a frame has in the rotation layout, which keeps tanh near linear: at the
+    full gain 0.3 the oldest frame of a ds = 10 window came out at 0.6 x the newest's norm (two
+    tanh per step) and the window scores drifted from the diagonal sum (town seed 1 day -> rain,
+    MobileNet, 51 dims a frame: recall@1 0.13 vs 0.29 for the exact diagonal sum; 0.1: 0.26)."""
+    if layout not in INTEGRATOR_LAYOUTS:
+        raise ValueError(f"integrator layout must be one of {INTEGRATOR_LAYOUTS}, got {layout!r}")
     h = net.cfg.hidden
     w_ih, w_hh = net.lstm.weight_ih_l0, net.lstm.weight_hh_l0
     d_in = w_ih.shape[1]
     g = torch.Generator().manual_seed(seed)
-    u, _ = torch.linalg.qr(torch.randn(max(h, d_in), min(h, d_in), generator=g))
-    u = u if h >= d_in else u.T
-    q, _ = torch.linalg.qr(torch.randn(h, h, generator=g))
+    if layout == "slots" and ds * d_in > h:
+        log.info("integrator slots need ds x inputs = %d x %d <= %d units: rotation layout instead", ds, d_in, h)
+        layout = "rotation"
+    if layout == "slots":
+        r, _ = torch.linalg.qr(torch.randn(d_in, d_in, generator=g))
+        u = torch.zeros(h, d_in)
+        u[:d_in] = r * float(np.sqrt(d_in / h))
+        q = torch.zeros(h, h)
+        units = torch.arange(h)
+        q[(units + d_in) % h, units] = 1.0  # unit i -> unit i + d_in: one slot older per step
+    else:
+        u, _ = torch.linalg.qr(torch.randn(max(h, d_in), min(h, d_in), generator=g))
+        u = (u if h >= d_in else u.T)[:h, :d_in]
+        q, _ = torch.linalg.qr(torch.randn(h, h, generator=g))
     with torch.no_grad():
         for t in (w_ih, w_hh, net.lstm.bias_ih_l0, net.lstm.bias_hh_l0):
             t.zero_()
-        w_ih[2 * h:3 * h] = (gain * u[:h, :d_in]).to(w_ih.device)
+        w_ih[2 * h:3 * h] = (gain * u).to(w_ih.device)
         w_hh[2 * h:3 * h] = q.to(w_hh.device)
         for b in (net.lstm.bias_ih_l0, net.lstm.bias_hh_l0):
             b[:h], b[h:2 * h], b[3 * h:] = 3.0, -3.0, 3.0
@@ -199,7 +227,7 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
     torch.manual_seed(cfg.seed)
     net = DeepSeqNet(mcfg).to(dev)
     if cfg.integrator_init > 0:
-        integrator_init(net, cfg.integrator_init, cfg.seed)
+        integrator_init(net, cfg.integrator_init, cfg.seed, cfg.integrator_layout, ds)
     if cfg.forget_bias:
         set_forget_bias(net, cfg.forget_bias)
     if cfg.position_gain > 0 and positions is not None and norm is not None and norm.frame == "absolute":
