@@ -66,3 +66,18 @@ for _info in (
                    sequence=False, positions=False, trained=False, augmented=False, self_search=True),
 ):
     register_recognizer(_info)
+
+
+def recipe(recognizer) -> dict[str, Any]:
+    """What a fitted recognizer ran with, JSON-safe: its class and its settings (DeepSeqSLAM: the
+    whole DeepSeqSLAMSettings, e.g. hidden units, effective whitening, epochs / imprinting)."""
+    from dataclasses import asdict, is_dataclass
+
+    out: dict[str, Any] = {"class": type(recognizer).__name__, "ds": int(getattr(recognizer, "ds", 1))}
+    settings = getattr(recognizer, "settings", None)
+    if is_dataclass(settings):
+        out["settings"] = {k: v for k, v in asdict(settings).items() if isinstance(v, (int, float, str, bool, type(None), dict, list))}
+    for name in ("pca", "block_rows"):
+        if hasattr(recognizer, name):
+            out[name] = getattr(recognizer, name)
+    return out

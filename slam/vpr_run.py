@@ -33,7 +33,7 @@ from typing import Any, Callable
 import numpy as np
 
 from slam.errors import ConfigError, DatasetError
-from loop_closure.registry import recognizers
+from loop_closure.registry import recipe, recognizers
 
 log = logging.getLogger(__name__)
 
@@ -255,6 +255,9 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
         "reference_frames": n_ref, "ground_truth": truth.label, "top_k": min(opts.top_k, top.idx.shape[1]),
         "max_distance_m": opts.max_distance_m,
         "augmented_copies": 0 if fit_kw.get("augmented") is None else len(fit_kw["augmented"]),
+        "recipe": {"descriptor": opts.descriptor, "descriptor_params": dict(opts.descriptor_params or {}),
+                   "descriptor_dim": int(d_ref.shape[1]), "recognizer": recipe(rec),
+                   "augmented_copies": 0 if fit_kw.get("augmented") is None else len(fit_kw["augmented"])},
     })
     if route is not None:
         metrics["route_filter"] = route

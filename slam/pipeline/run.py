@@ -194,6 +194,17 @@ def _odometry_health(trace: LoopTrace, map_dir: Path, source: str, query: str) -
     return out
 
 
+def _recipe(smap, cfg: EffectiveConfig) -> dict[str, Any]:
+    """The whole place-recognition recipe that ran (issue 13): descriptor, its size, the
+    recognizer's settings as fitted (and trained: place_model.json's record)."""
+    from loop_closure.registry import recipe
+
+    d = cfg.slam.descriptor
+    return {"descriptor": d.name, "descriptor_params": dict(d.params), "descriptor_dim": int(smap.descriptors.shape[1]),
+            "recognizer": recipe(smap.recognizer), "positions": cfg.slam.place_recognition.positions,
+            "augmented_copies": smap.model_info.get("augmented_copies", 0), "train": smap.model_info.get("train", {})}
+
+
 def _stage_seconds(mres, t_map: float, loc, loc_seconds: float, t_eval: float) -> dict[str, Any]:
     """Where the time went: map stages (built or loaded), the loop's parts per frame, evaluation."""
     per_frame = loc.clock.to_json()
@@ -254,6 +265,7 @@ def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: P
         "place_recognition": cfg.slam.place_recognition.method,
         "descriptor": cfg.slam.descriptor.name,
         "ds": int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)),
+        "recipe": _recipe(smap, cfg),
         "query": query,
         "reference": reference,
         "map_dir": str(map_dir.resolve()),

@@ -78,6 +78,13 @@ def test_vpr_deepseqslam_patchnorm_trains_on_augmented_copies_and_uses_gps(tmp_p
     res = run_vpr(_opts(tmp_path, output=str(tmp_path / "a"), **kw))
     assert res.metrics["augmented_copies"] == 8  # patchnorm default: augmented reference copies
     assert res.metrics["positions"] == "gps:20" and res.metrics["recall_at_1"] > 0.9  # GPS names the place
+    # the whole recipe that ran is recorded (issue 13): descriptor and size, network, whitening, epochs
+    r = res.metrics["recipe"]
+    assert r["descriptor"] == "patchnorm" and r["descriptor_dim"] == 64 * 32 and r["augmented_copies"] == 8
+    st = r["recognizer"]["settings"]
+    assert r["recognizer"]["class"] == "DeepSeqSLAM" and st["hidden"] == 128 and st["ds"] == 2
+    assert isinstance(st["whiten"], int) and st["epochs"] is not None and st["imprint"] is not None
+    json.dumps(res.metrics)  # JSON-safe
     off = run_vpr(_opts(tmp_path, output=str(tmp_path / "b"), **{**kw, "params": {"hidden": 128, "augment": 0}}))
     assert off.metrics["augmented_copies"] == 0
     with pytest.raises(ConfigError, match="augment"):

@@ -131,6 +131,17 @@ def test_a_corrupt_descriptor_cache_is_recomputed(tmp_path, caplog):
     assert np.load(final).shape == first.shape  # rewritten whole
 
 
+def test_the_recipe_is_recorded(built):
+    """metrics.json of slam run records the place-recognition recipe as it ran (the preset's
+    DeepSeqSLAM here: 2048 units, whitening 256, imprinted with 0 epochs, 128x96 patchnorm)."""
+    root, _, _ = built
+    r = json.loads((root / "run1" / "metrics.json").read_text())["recipe"]
+    st = r["recognizer"]["settings"]
+    assert r["descriptor"] == "patchnorm" and r["descriptor_dim"] == 128 * 96
+    assert r["recognizer"]["class"] == "DeepSeqSLAM" and st["hidden"] == 2048 and st["whiten"] == 256
+    assert st["epochs"] == 0 and r["positions"] == "none"
+
+
 def test_stage_seconds_break_the_run_down(built):
     root, _, _ = built
     m = json.loads((root / "run1" / "metrics.json").read_text())
