@@ -104,6 +104,12 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def file_digests(folder: Path | str) -> dict[str, dict[str, Any]]:
+    """name -> {bytes, sha256} of the files directly in ``folder`` (what map.json records)."""
+    return {p.name: {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+            for p in sorted(Path(folder).iterdir()) if p.is_file()}
+
+
 def save_map(path: Path | str, data: MapData) -> Path:
     """Write ``data`` as a map folder at ``path`` (replacing an existing one atomically)."""
     from backend.point_cloud import write_ply
@@ -125,7 +131,7 @@ def save_map(path: Path | str, data: MapData) -> Path:
             np.savez(tmp / "features.npz", **feats)
         if data.cloud is not None:
             write_ply(tmp / "cloud.ply", data.cloud)
-        files = {p.name: {"bytes": p.stat().st_size, "sha256": _sha256(p)} for p in sorted(tmp.iterdir())}
+        files = file_digests(tmp)
         meta = {
             "format_version": FORMAT_VERSION,
             "keyframes": len(data),

@@ -48,24 +48,12 @@ def gt_alignment(poses: np.ndarray, ds: Dataset) -> np.ndarray | None:
     return T
 
 
-def _file_digests(folder: Path) -> dict[str, dict[str, Any]]:
-    """name -> {bytes, sha256} of the files directly in ``folder`` (the place model beside the map
-    store, which checksums its own files)."""
-    import hashlib
-
-    out = {}
-    for f in sorted(p for p in Path(folder).iterdir() if p.is_file()):
-        h = hashlib.sha256()
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-        out[f.name] = {"bytes": f.stat().st_size, "sha256": h.hexdigest()}
-    return out
-
-
 def model_digests(map_dir: Path) -> dict[str, dict[str, Any]]:
-    """name -> {bytes, sha256} of the place model's files (``<map_dir>/model/``)."""
-    return _file_digests(Path(map_dir) / "model")
+    """name -> {bytes, sha256} of the place model's files (``<map_dir>/model/``), as the map
+    store records its own (``backend.map_store.file_digests``)."""
+    from backend.map_store import file_digests
+
+    return file_digests(Path(map_dir) / "model")
 
 
 def recorded_model_files(map_dir: Path) -> dict[str, dict[str, Any]] | None:
@@ -87,7 +75,7 @@ def _check_model_files(map_dir: Path, recorded: dict[str, dict[str, Any]] | None
             raise MapError(f"{f}: missing from the map; {fix}")
         if f.stat().st_size != rec["bytes"]:
             raise MapError(f"{f}: truncated or altered ({f.stat().st_size} bytes, the map recorded {rec['bytes']}); {fix}")
-    now = _file_digests(Path(map_dir) / "model")
+    now = model_digests(map_dir)
     for name, rec in recorded.items():
         if now[name]["sha256"] != rec["sha256"]:
             raise MapError(f"{Path(map_dir) / 'model' / name}: corrupt (sha256 differs from {META}); {fix}")
@@ -134,7 +122,7 @@ def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path
         "loops": len(loops),
         "T_gt_map": None if T_gt_map is None else T_gt_map.tolist(),
         "gt_poses": None if ds.gt is None else "ground truth of the reference, see gt_poses.npy",
-        "model_files": _file_digests(map_dir / "model"),
+        "model_files": model_digests(map_dir),
     })
     from slam.pipeline.adapters import per_frame_gt
 
