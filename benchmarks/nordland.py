@@ -30,9 +30,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from loop_closure.registry import recognizers  # noqa: E402 (after the path)
+
 DATA = REPO / ".." / "shared" / "data"
 ONNX = "onnx:" + str((DATA / "models" / "mobilenet_v1_imagenet_embedding.onnx").resolve())
-METHODS = ("deepseqslam", "seqslam", "delta", "diagonal", "single")
+METHODS = tuple(recognizers())  # loop_closure's registry: deepseqslam, seqslam, delta, diagonal, single
 DARK = 20.0  # mean grey level below which a frame is a tunnel frame
 
 # The DeepSeqSLAM training recipe (see the module docstring of loop_closure.deepseqslam.recognizer

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from slam.fileio import atomic_write_json
-from slam.pipeline.settings import EffectiveConfig
+from slam.pipeline.settings import EffectiveConfig, extend_bound
 
 log = logging.getLogger(__name__)
 
@@ -126,8 +126,7 @@ def constant_velocity_errors(poses: np.ndarray, ok: np.ndarray | None = None, st
             out_r.append(float(np.percentile(err_r[n], q)))
             out_t.append(float(np.percentile(err_t[n], q)))
         else:
-            out_r.append(out_r[-1] + (out_r[-1] - (out_r[-2] if len(out_r) > 1 else 0.0)))
-            out_t.append(out_t[-1] + (out_t[-1] - (out_t[-2] if len(out_t) > 1 else 0.0)))
+            out_r, out_t = extend_bound(out_r, n + 1), extend_bound(out_t, n + 1)
     # accumulated errors only grow (a percentile per n need not)
     return tuple(np.maximum.accumulate(out_r).round(6).tolist()), tuple(np.maximum.accumulate(out_t).round(6).tolist())
 

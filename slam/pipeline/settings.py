@@ -130,6 +130,15 @@ FALLBACK_ROT_SIGMA_RAD = 0.05
 FALLBACK_TRANS_SIGMA_M = 1.5
 
 
+def extend_bound(bound: list[float], n: int) -> list[float]:
+    """An accumulated error bound (bound[i]: after i + 1 guesses) taken to ``n`` entries: past its
+    end it keeps its last growth (linear extrapolation; from 0 for a single entry)."""
+    g = list(bound)
+    while len(g) < n:
+        g.append(g[-1] + (g[-1] - (g[-2] if len(g) > 1 else 0.0)))
+    return g
+
+
 def _gap_sigma(explicit: float | None, gap: list[float] | None, default: float, n: int) -> float:
     """Sigma of the n-th failed step in a row: n x ``explicit``; else the growth of the measured
     accumulated bound ``gap`` (its variance increment, so the chain of n steps sums to gap[n-1];
@@ -137,9 +146,7 @@ def _gap_sigma(explicit: float | None, gap: list[float] | None, default: float, 
     if explicit is not None:
         return n * float(explicit)
     if gap:
-        g = list(gap)
-        while len(g) < n:  # past the measured gaps: the accumulated bound keeps its last growth
-            g.append(g[-1] + (g[-1] - (g[-2] if len(g) > 1 else 0.0)))
+        g = extend_bound(gap, n)  # past the measured gaps: the bound keeps its last growth
         prev = g[n - 2] if n >= 2 else 0.0
         # never surer than the first guess: a bound that stops growing (rotation errors saturate
         # at pi for a source whose guesses are wild) must not make a guessed step near-rigid
