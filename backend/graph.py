@@ -178,7 +178,7 @@ class PoseGraph(SessionsMixin):
             return False
         self._place.append(c)
         self._add_record(FactorRecord(kind, f, plain, pending, place_index=len(self._place) - 1))
-        if len(pending) == 1 and c.T_i_j is not None:
+        if len(pending) == 1 and c.T_i_j is not None and self.params.anchor_min_votes is not None:
             self._vote(c, next(iter(pending)))
         return True
 
@@ -199,7 +199,7 @@ class PoseGraph(SessionsMixin):
         if m.key.session == 0:
             self._has_gps_on_map = True
         self._add_record(FactorRecord("gps", f, plain, pending))
-        if pending:
+        if pending and self.params.anchor_min_votes is not None:
             self._gps_vote(m.key.session, m.key.index, pos)
 
     def _add_record(self, rec: FactorRecord) -> None:

@@ -88,7 +88,8 @@ class PoseGraphParams:
       inserted only if its Mahalanobis distance (measurement + marginal relative covariance) passes
       the chi2 quantile ``gating_probability`` with 6 degrees of freedom.
     anchor_min_votes: verified place constraints that must agree on T_map_session (within
-      anchor_vote_trans_m / anchor_vote_rot_deg) before a localization session is joined to the map.
+      anchor_vote_trans_m / anchor_vote_rot_deg) before a localization session is joined to the map;
+      None: no voting, the caller joins sessions with ``anchor_session`` (one owner of the decision).
     anchor_min_gps / anchor_gps_spread_m / anchor_gps_max_rms_m: a pending session with GPS fixes is
       also joined by a rigid (Umeyama) fit of its odometry positions to them, once it has that many
       fixes, not all on one line (RMS distance of the fixes' odometry positions from their best-fit
@@ -106,7 +107,7 @@ class PoseGraphParams:
     gauge_sigma: float = 10.0
     place_gating: str = "none"
     gating_probability: float = 0.999
-    anchor_min_votes: int = 2
+    anchor_min_votes: int | None = 2
     anchor_vote_trans_m: float = 2.0
     anchor_vote_rot_deg: float = 10.0
     anchor_min_gps: int = 3

@@ -38,3 +38,19 @@ def test_bad_yaml_names_the_file(tmp_path):
     p.write_text("a: [1, 2\n")
     with pytest.raises(ConfigError, match="broken.yaml"):
         load_config(p)
+
+
+def test_session_keys_are_grouped_and_a_flat_key_names_its_new_place(tmp_path):
+    from slam.pipeline.settings import MOVED_KEYS, load_session_config
+
+    p = tmp_path / "old.yaml"
+    p.write_text("session: {gate_m: 3.0}\n")
+    with pytest.raises(ConfigError, match=r"old\.yaml.*'gate_m' is now session\.tracking\.gate_m"):
+        load_session_config(p)
+    p.write_text("session: {tracking: {gate_m: 3.0}, loss: {after_rejections: null}, verification: {every: 2}}\n")
+    s = load_session_config(p).session
+    assert (s.tracking.gate_m, s.loss.after_rejections, s.verification.every) == (3.0, None, 2)
+    # every former flat key has exactly one new home, and it exists
+    for old, new in MOVED_KEYS.items():
+        group, name = new.split(".")
+        assert hasattr(getattr(s, group), name), (old, new)

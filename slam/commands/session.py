@@ -85,12 +85,15 @@ def register(app: typer.Typer) -> None:
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress (bars or log lines) or tables."),
         rerun: Optional[Path] = typer.Option(None, "--rerun", help="Record the session for the rerun viewer to this .rrd file (extra: viewer)."),
         viewer: bool = typer.Option(False, "--viewer", help="Open the rerun viewer on the session (needs a display; extra: viewer)."),
+        ground_truth: Optional[Path] = typer.Option(None, "--ground-truth", help="Place truth for the place metrics: VPR-Bench .npy (query, references rows), .npz (GThard/GTsoft) or .csv (query,reference rows); query frames x map places. Default: the traversals' poses."),
     ) -> None:
         """Localization session of SEQUENCE in the map of --map (built first if missing)."""
         from slam.pipeline import run_session
         from slam.pipeline.viewer import ViewerOptions, check_viewer
 
         cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
+        if ground_truth is not None:
+            cfg.session.evaluation.ground_truth = str(ground_truth)
         view = check_viewer(ViewerOptions(rerun, viewer))  # before the run: a missing extra costs no session
         with reporter(quiet) as prog:
             res = run_session(sequence, map_ref, cfg, output=output, data_root=data_root, progress=prog, viewer=view)

@@ -28,12 +28,12 @@ def loop_candidates(D: np.ndarray, cfg: EffectiveConfig) -> list[tuple[int, int,
     s = cfg.session
     from loop_closure.registry import recognizer_info
 
-    method = s.loop_method
+    method = s.mapping.loop_method
     if not recognizer_info(method).self_search:
         method = "seqslam"  # a trained network names reference places, not earlier frames of itself
     rec = make_recognizer(method, cfg.slam.place_recognition.ds, {})
     rec.fit(D, None)
-    k = min(len(D), 2 * s.loop_exclude_frames + 20)
+    k = min(len(D), 2 * s.mapping.loop_exclude_frames + 20)
     top = rec.match_topk(D, None, k=k)
     n = len(D)
     best_j = np.full(n, -1)
@@ -41,16 +41,16 @@ def loop_candidates(D: np.ndarray, cfg: EffectiveConfig) -> list[tuple[int, int,
     for i in range(n):
         for col in range(top.idx.shape[1]):
             j = int(top.idx[i, col])
-            if j < i - s.loop_exclude_frames:
+            if j < i - s.mapping.loop_exclude_frames:
                 best_j[i] = j
                 # the method's confidence exists for its top-1 only; deeper candidates rely on the
                 # sequence consistency and the verification alone (NaN: not gated by score)
                 best_s[i] = float(top.confidence[i]) if col == 0 else np.nan
                 break
     out = []
-    w = max(1, s.consistency_window)
+    w = max(1, s.relocalization.consistency_window)
     for i in range(w - 1, n):
-        if best_j[i] < 0 or best_s[i] < s.loop_min_score:  # NaN compares False: passes
+        if best_j[i] < 0 or best_s[i] < s.mapping.loop_min_score:  # NaN compares False: passes
             continue
         js = best_j[i - w + 1 : i + 1]
         if np.any(js < 0):
@@ -67,7 +67,7 @@ def find_loop_closures(ds: Dataset, chain: OdometryChain, D: np.ndarray, cfg: Ef
     {i, j, score, T_i_j (4x4 list or None), verified}: at most one per ``consistency_window``
     frames (neighbouring closures carry the same information)."""
     cands = loop_candidates(D, cfg)
-    spacing = max(1, cfg.session.consistency_window)
+    spacing = max(1, cfg.session.relocalization.consistency_window)
     picked, last = [], -(10**9)
     for i, j, sc in cands:
         if i - last >= spacing:

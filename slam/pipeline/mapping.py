@@ -50,14 +50,14 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     StageSpec("frames", 5, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
     StageSpec("scale", 2, (), ("frames",)),  # 2: + the constant-velocity gap errors
-    StageSpec("loops", 1, ("session.loop_method", "session.loop_exclude_frames", "session.loop_min_score",
-                           "session.verify", "session.consistency_window", "slam.place_recognition.ds"), ("frames",)),
-    StageSpec("graph", 2, (  # 2: failed steps never surer than the first guess"slam.backend", "session.fallback_rot_sigma_rad", "session.fallback_trans_sigma_m",
-                           "session.fallback_gap_rot_rad", "session.fallback_gap_trans_m",
-                           "session.verified_sigma_m", "session.verified_sigma_deg"), ("frames", "scale", "loops")),
+    StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
+                           "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
+    StageSpec("graph", 2, (  # 2: failed steps never surer than the first guess"slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
+                           "session.loss.fallback_gap_rot_rad", "session.loss.fallback_gap_trans_m",
+                           "session.verification.sigma_m", "session.verification.sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
     # must not be reused silently by a run that asks for it
-    StageSpec("training", 1, ("slam.place_recognition", "slam.training", "session.augment_copies"), ("frames", "graph")),
+    StageSpec("training", 1, ("slam.place_recognition", "slam.training", "session.mapping.augment_copies"), ("frames", "graph")),
     StageSpec("save", 1, (), ("frames", "loops", "graph", "training")),
 )
 
@@ -191,7 +191,7 @@ class MapBuilder:
 
             self._p("map: loop closures", 1, 1)
             return json.loads(path.read_text())["loops"]
-        verifier = Verifier.for_dataset(self.ds) if self.cfg.session.verify else None
+        verifier = Verifier.for_dataset(self.ds) if self.cfg.session.verification.enabled else None
         loops = find_loop_closures(self.ds, chain, D, self.cfg, verifier, self._p)
         atomic_write_json(path, {"loops": loops})
         self.stages.mark("loops", self.fp["loops"], count=len(loops))
@@ -253,7 +253,7 @@ class MapBuilder:
             self._p("map: training", 1, 1)
             return model_dir
         aug = None
-        copies = self.cfg.session.augment_copies
+        copies = self.cfg.session.mapping.augment_copies
         from loop_closure.registry import recognizer_info
 
         if copies and recognizer_info(self.cfg.slam.place_recognition.method).augmented:
@@ -325,7 +325,7 @@ class MapBuilder:
 
 def _verified_info(cfg: EffectiveConfig) -> np.ndarray:
     s = cfg.session
-    return np.diag([np.radians(s.verified_sigma_deg) ** -2] * 3 + [s.verified_sigma_m**-2] * 3)
+    return np.diag([np.radians(s.verification.sigma_deg) ** -2] * 3 + [s.verification.sigma_m**-2] * 3)
 
 
 def build_map(reference: str, cfg: EffectiveConfig, map_dir: Path | None = None, data_root: Path | None = None,

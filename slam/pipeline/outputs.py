@@ -121,23 +121,6 @@ KEY_METRICS = ("ate_rmse_m", "ate_rmse_odometry_only_m", "reloc_recall", "reloc_
                "place_recognition", "descriptor", "ds")
 
 
-def _score_matrix(smap, trace, loc, Dq: np.ndarray) -> np.ndarray | None:
-    """The recognizer's full score matrix over the query, with the positions the estimate gives
-    (for the plot; the loop itself queried one window at a time)."""
-    from slam.pipeline.adapters import planar_positions
-
-    rec = smap.recognizer
-    pos = None
-    if getattr(getattr(rec, "settings", None), "position_frame", None) is not None:
-        poses = np.where(np.isfinite(trace.online), trace.online, trace.local)
-        pos = planar_positions(poses, smap.axes) if loc.positions_abs is None else loc.positions_abs[: len(Dq)]
-    try:
-        return rec.match(Dq, pos)
-    except (ValueError, MemoryError) as exc:
-        log.warning("no score matrix plot: %s", exc)
-        return None
-
-
 def time_table(stage_seconds: dict) -> tuple[str, list[str], list[list]]:
     """The report's "time per stage" table from metrics.json's ``stage_seconds``."""
     rows = []
@@ -148,8 +131,9 @@ def time_table(stage_seconds: dict) -> tuple[str, list[str], list[list]]:
     return "Time per stage (wall seconds)", ["part", "stage", "seconds", "calls", "ms per call"], rows
 
 
-def write_session(run_dir: Path, query: str, reference: str, query_ds, smap, cfg, trace, loc, ev, metrics: dict) -> dict[str, Path]:
-    """Every output of ``slam run`` into ``run_dir``; returns name -> path."""
+def write_session(run_dir: Path, query: str, reference: str, smap, cfg, trace, ev, metrics: dict) -> dict[str, Path]:
+    """Every output of ``slam run`` but metrics.json into ``run_dir`` (the session writes that
+    last, once, with the time these took); returns name -> path."""
     from slam.evaluation.plots import plot_trajectory_top_down
     from slam.pipeline.plots import plot_errors, plot_pr_curve, plot_score_matrix
     from slam.report import Figure, write_report
@@ -186,14 +170,12 @@ def write_session(run_dir: Path, query: str, reference: str, query_ds, smap, cfg
             p = plot_pr_curve(plots / "pr_curve.png", ev.pr.precision, ev.pr.recall, float(metrics.get("pr_auc") or 0.0),
                               f"place matches ({metrics.get('place_recognition')}, ds={metrics.get('ds')})")
             figs.append(Figure("Precision-recall of the place matches over their confidence", p))
-        S = _score_matrix(smap, trace, loc, np.stack(loc.desc))
-        if S is not None:
-            p = plot_score_matrix(plots / "score_matrix.png", S, trace.records, ev.gt_ref_idx)
+        if ev.score_matrix is not None:
+            p = plot_score_matrix(plots / "score_matrix.png", ev.score_matrix, trace.records, ev.gt_ref_idx)
             figs.append(Figure("Score matrix (query x reference) with matches and ground truth", p))
         for f in figs:
             files[f"plots/{f.path.name}"] = f.path
     metrics["checks"] = {label: passed for label, passed in ev.checks}
-    files["metrics.json"] = write_metrics(run_dir / "metrics.json", metrics)
     if cfg.slam.output.report:
         sub = (f"query {query} ({len(ts)} frames) in the map of {reference}; odometry {metrics.get('odometry')}, "
                f"place recognition {metrics.get('place_recognition')} (ds {metrics.get('ds')}), descriptor "

@@ -15,12 +15,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         "backend": {"gps_sigma_m": 6.0},  # the fixes share a bias over ~30 s: worth less than reported
         "session": {
             "dataset_options": {"width": 256, "height": 192},  # stereo VO works, ~0.08 s a render
-            "consistency_window": 16,  # wrong matches come in confident, consistent runs of up to 13
-            "lost_after_odometry_failures": 30,  # the growing sigmas, not a count, say when a gap is a loss
-            "claim_sigma_deg": 9.0,  # a gap in a corner is a heading error first
-            "verification": {"features": "sift", "min_inliers": 13, "ratio": 0.8},  # ORB confirms 2 of 56 at night
-            "consistency_window_verified": 8,  # a verified match vouches for a shorter run
-            "track_map_every": 1, "verify_every": 10,  # the map carries the pose through VO gaps
+            "relocalization": {
+                "consistency_window": 16,  # wrong matches come in confident, consistent runs of up to 13
+                "consistency_window_verified": 8,  # a verified match vouches for a shorter run
+            },
+            "loss": {"after_odometry_failures": 30},  # the growing sigmas, not a count, say when a gap is a loss
+            "tracking": {
+                "claim_sigma_deg": 9.0,  # a gap in a corner is a heading error first
+                "track_map_every": 1,  # the map carries the pose through VO gaps
+            },
+            "verification": {"every": 10,
+                             "params": {"features": "sift", "min_inliers": 13, "ratio": 0.8}},  # ORB confirms 2 of 56 at night
         },
         "descriptor": {"params": {"width": 128, "height": 96, "patch": 8}},  # the night needs the finer thumbnail
         "place_recognition": {"method": "deepseqslam", "positions": "none",  # positions add nothing here
@@ -32,10 +37,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "backend": {"place_position_sigma_m": 150.0},  # a match is good to +-1 place (240 m)
         "session": {
             # no depth sensor: the gates state the place spacing instead of the 3 x spacing guess
-            "consistency_m": 300.0, "gate_m": 1000.0, "lost_after_distance_m": 50000.0,
-            "lost_above_sigma_m": 3000.0, "claim_sigma_m": 250.0, "place_tolerance_m": 500.0,
-            "lost_after_rejections": None,  # GPS odometry never drifts: contradictions are aliasing
-            "augment_copies": 8,  # the recipe of benchmarks/nordland.py
+            "relocalization": {"consistency_m": 300.0},
+            "tracking": {"gate_m": 1000.0, "claim_sigma_m": 250.0},
+            "loss": {"after_distance_m": 50000.0, "above_sigma_m": 3000.0,
+                     "after_rejections": None},  # GPS odometry never drifts: contradictions are aliasing
+            "evaluation": {"place_tolerance_m": 500.0},
+            "mapping": {"augment_copies": 8},  # the recipe of benchmarks/nordland.py
         },
         "place_recognition": {"method": "deepseqslam", "positions": "none", "params": {"whiten": "auto"}},
         "training": {"epochs": 0, "lr": 2e-3, "batch_size": 256, "params": {"hidden": 512}},  # imprinted, 512 units

@@ -5,7 +5,7 @@ reference only, see mapfile.gt_alignment), so the fused trajectory is scored wit
 is a localization in the map frame. The odometry chain alone has no map frame: it is scored after
 an se3 alignment to the query's ground truth (the best case for it), and says so.
 Place matches are correct when the two frames' ground-truth positions are within
-``session.place_tolerance_m`` (Nordland, frame-aligned: within +-(ds + 10) frames, the paper's rule).
+``session.evaluation.place_tolerance_m`` (Nordland, frame-aligned: within +-(ds + 10) frames, the paper's rule).
 Query and reference ground truth must share one world frame (one route, one survey).
 """
 
@@ -37,6 +37,7 @@ class SessionEvaluation:
     pr: Any = None  # slam.evaluation.place.PRCurve
     gt_ref_idx: np.ndarray | None = None  # (M,) true reference place of each query
     checks: list[tuple[str, bool]] = field(default_factory=list)
+    score_matrix: np.ndarray | None = None  # (M, N) the recognizer's scores over the whole query
 
 
 # Relocalization radii: the main one is the place tolerance (the data's scale) and 10 deg; beside
@@ -81,7 +82,8 @@ def _ate(est: np.ndarray, gt: np.ndarray, ts: np.ndarray, align: str):
         return None, ok
 
 
-def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: SessionEvaluation) -> dict[str, Any]:
+def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: SessionEvaluation,
+                truth=None) -> dict[str, Any]:
     from slam.evaluation.place import auc_all_queries, correct_by_frames, pr_curve, tolerance_frames
 
     recs = trace.records
@@ -91,7 +93,13 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
     conf = np.array([r.score for r in recs], dtype=np.float64)
     qidx = np.array([r.query_idx for r in recs])
     out: dict[str, Any] = {}
-    if _frame_aligned(query, reference):
+    if truth is not None:  # a place-truth file (slam.evaluation.ground_truth.PlaceTruth), cropped to the frames
+        correct = truth.soft[qidx, ref_idx] & truth.hard.any(axis=1)[qidx]
+        dist = np.full(len(recs), np.nan)
+        ev.gt_ref_idx = truth.first_hard()
+        out["place_tolerance"] = f"ground-truth file {truth.label}"
+        out["ground_truth"] = truth.label
+    elif _frame_aligned(query, reference):
         tol = tolerance_frames(int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)))
         gt_idx = np.where(qidx < len(smap.poses), qidx, -1)
         correct = correct_by_frames(ref_idx, gt_idx, tol)
@@ -105,13 +113,13 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
         rpos = smap.gt_poses[:, :3, 3]
         dist = np.linalg.norm(rpos[ref_idx] - qpos, axis=1)
         with np.errstate(invalid="ignore"):
-            correct = dist <= cfg.session.place_tolerance_m  # NaN (no ground truth): not correct
+            correct = dist <= cfg.session.evaluation.place_tolerance_m  # NaN (no ground truth): not correct
         rok = np.isfinite(rpos).all(axis=1)
         qok = np.isfinite(query_gt[:frames, :3, 3]).all(axis=1)
         ev.gt_ref_idx = np.full(frames, -1)
         if rok.any() and qok.any():
             ev.gt_ref_idx[qok] = np.nonzero(rok)[0][gt_index_from_positions(query_gt[:frames][qok, :3, 3], rpos[rok])]
-        out["place_tolerance"] = f"{cfg.session.place_tolerance_m:g} m between the frames' ground truths"
+        out["place_tolerance"] = f"{cfg.session.evaluation.place_tolerance_m:g} m between the frames' ground truths"
     else:
         return {"pr_auc": None, "place_tolerance": "no ground truth"}
     for r, c, d in zip(recs, correct, dist):
@@ -129,20 +137,44 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
     return out
 
 
-def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, loc, frames: int) -> tuple[dict, SessionEvaluation]:
+def score_matrix(smap, trace) -> np.ndarray | None:
+    """The recognizer's full score matrix over the query's descriptors, with the position input it
+    saw in the loop (for the plot; the loop itself queried one window at a time)."""
+    try:
+        return smap.recognizer.match(trace.descriptors, trace.positions)
+    except (ValueError, MemoryError) as exc:
+        log.warning("no score matrix plot: %s", exc)
+        return None
+
+
+def read_session_truth(cfg: EffectiveConfig, n_queries: int, n_refs: int, frames: int):
+    """The ``evaluation.ground_truth`` file for a query of ``n_queries`` frames against ``n_refs``
+    map places, cropped to the ``frames`` processed; None when none is given. A file made for
+    other sizes is a FileFormatError naming it."""
+    from slam.evaluation.ground_truth import read_place_truth
+
+    path = cfg.session.evaluation.ground_truth
+    return None if path is None else read_place_truth(path, n_queries, n_refs).crop(frames, n_refs)
+
+
+def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, frames: int,
+                     plots: bool = True, truth=None) -> tuple[dict, SessionEvaluation]:
+    """metrics.json's scores and what the plots need, from the loop's ``trace`` and the map;
+    ``truth``: a place-truth file's ``PlaceTruth`` for the place metrics (``read_session_truth``)."""
     from slam.evaluation.reloc import evaluate_relocalization
 
     ev = SessionEvaluation()
     m: dict[str, Any] = {}
     ts = trace.timestamps
-    ev.fused = loc.final_poses()
+    ev.fused = trace.fused
     from slam.pipeline.adapters import per_frame_gt
 
     query_gt = per_frame_gt(query_ds, frames)
-    m["relocalizations"] = loc.stats.relocalizations
-    m["tracking_losses"] = loc.stats.losses
-    m["map_tracking_constraints"] = loc.stats.map_tracked
-    m["events"] = loc.stats.events[:50]
+    st = trace.stats
+    m["relocalizations"] = st["relocalizations"]
+    m["tracking_losses"] = st["losses"]
+    m["map_tracking_constraints"] = st["map_tracked"]
+    m["events"] = st["events"][:50]
     if query_gt is not None and smap.T_gt_map is not None:
         ev.gt_map = inverse(smap.T_gt_map) @ query_gt
         fused_none, ok = _ate(ev.fused, ev.gt_map, ts, "none")
@@ -155,7 +187,7 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, lo
         claimed = trace.claimed
         on = np.linalg.norm(trace.online[:, :3, 3] - ev.gt_map[:, :3, 3], axis=1)
         m["ate_rmse_online_claimed_m"] = float(np.sqrt(np.mean(on[claimed] ** 2))) if claimed.any() else None
-        rl = evaluate_relocalization(trace.online, claimed, ev.gt_map, *reloc_radii(cfg.session.place_tolerance_m))
+        rl = evaluate_relocalization(trace.online, claimed, ev.gt_map, *reloc_radii(cfg.session.evaluation.place_tolerance_m))
         m.update(rl.to_json())
     else:
         m.update({"ate_rmse_m": None, "reloc_recall": None, "reloc_precision": None, "time_to_first_reloc_frames": None,
@@ -170,7 +202,7 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, lo
             ev.odo_err = odo.ate_errors
     else:
         m["ate_rmse_odometry_only_m"] = None
-    m.update(_place_eval(query, smap.reference, query_gt, smap, cfg, trace, frames, ev))
+    m.update(_place_eval(query, smap.reference, query_gt, smap, cfg, trace, frames, ev, truth))
     a, b = m.get("ate_rmse_m"), m.get("ate_rmse_odometry_only_m")
     if a is not None and b is not None:
         m["fused_vs_odometry_ate_ratio"] = a / b if b > 0 else None
@@ -178,4 +210,6 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, lo
     if m.get("reloc_recall") is not None:
         ev.checks.append((f"reloc recall {m['reloc_recall']:.3f} >= 0.9", m["reloc_recall"] >= 0.9))
         ev.checks.append((f"reloc precision {m['reloc_precision']:.3f} >= 0.99", m["reloc_precision"] >= 0.99))
+    if plots:
+        ev.score_matrix = score_matrix(smap, trace)
     return m, ev

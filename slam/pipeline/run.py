@@ -1,9 +1,9 @@
 """`slam run`: a localization session of a query traversal in the map of a reference traversal.
 
-1. resolve the reference (``--map`` or the sequence's registered default) and open the query
-2. build the map if missing (or resume it), load it
-3. the per-frame loop: odometry, descriptor, place recognition, gating, iSAM2 (``localization.Localizer``)
-4. evaluate (``results.evaluate_session``) and write every output (``results.write_session``)
+``Session.run()`` is the story: open (the reference and the query) -> map (build or load it, and
+the session's gates from its measured scale) -> localize (``localization.SessionLoop``, one
+``step(frame)`` per frame) -> evaluate (``results.evaluate_session``, a function of the trace) ->
+write (``outputs.write_session``; metrics.json last, once).
 """
 
 from __future__ import annotations
@@ -24,9 +24,11 @@ from slam.fileio import atomic_write_json
 from slam.pipeline.mapfile import load_session_map
 from slam.pipeline.mapping import build_map, default_map_dir, open_dataset
 from slam.pipeline.outputs import make_run_dir
+from slam.pipeline.results import read_session_truth
 from slam.pipeline.settings import EffectiveConfig
 from slam.pipeline.viewer import ViewerOptions, record_session
 from slam.pipeline.stages import ProgressFn
+from slam.pipeline.trace import LoopTrace
 
 log = logging.getLogger(__name__)
 
@@ -53,28 +55,6 @@ def reference_for(query: str, map_ref: str | None) -> str:
         raise ConfigError(f"{query!r} is a LOADER:PATH traversal, which has no default map: give the reference "
                           "with --map (e.g. --map nordland:../shared/data/nordland/summer)")
     raise ConfigError(f"sequence {query!r} has no default reference map: give one with --map REF")
-
-
-@dataclass
-class LoopTrace:
-    """Per-frame products of the loop: (M,) arrays / lists."""
-
-    timestamps: np.ndarray
-    online: np.ndarray  # (M, 4, 4) online map-frame pose, NaN while lost
-    claimed: np.ndarray  # (M,) bool
-    local: np.ndarray  # (M, 4, 4) odometry chain
-    records: list
-    sigma: np.ndarray  # (M,) marginal position sigma of the online pose (inf while lost)
-    state: list  # (M,) (state, backend session) per frame
-    seconds: float
-    odometry_ok: np.ndarray  # (M,) bool: the source's own verdict on each step (frame 0: True)
-
-    def odometry_steps(self) -> np.ndarray:
-        """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""
-        rel = np.empty_like(self.local)
-        rel[0] = np.eye(4)
-        rel[1:] = np.linalg.inv(self.local[:-1]) @ self.local[1:]
-        return rel
 
 
 def _query_positions(cfg: EffectiveConfig, query_ds) -> tuple[np.ndarray | None, str]:
@@ -116,54 +96,32 @@ def loop_threads(n: int | None):
             torch.set_num_threads(old)
 
 
-def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int) -> tuple[LoopTrace, Any]:
+def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int) -> LoopTrace:
+    """The per-frame loop over the first ``frames`` query frames (``localization.SessionLoop``)."""
     from slam.pipeline.adapters import place_image
-    from slam.pipeline.localization import Localizer, State
+    from slam.pipeline.localization import Localizer, SessionLoop
     from slam.pipeline.odometry import OnlineOdometry
     from slam.pipeline.verify import Verifier
 
     pos_abs, _ = _query_positions(cfg, query_ds)
-    ref_ds = None
-    verifier = None
-    if cfg.session.verify:
-        verifier = Verifier.for_dataset(query_ds, cfg.session.verification)
+    ref_ds = verifier = None
+    v = cfg.session.verification
+    if v.enabled:
+        verifier = Verifier.for_dataset(query_ds, v.params)
         if verifier is not None:
             ref_ds = smap.open_reference(cfg)
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
                     (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs)
-    ts = np.asarray(query_ds.timestamps[:frames], dtype=np.float64)
-    online = np.full((frames, 4, 4), np.nan)
-    claimed = np.zeros(frames, bool)
-    sigma = np.full(frames, np.inf)
-    state = []
-    records = []
-    odo_ok = np.ones(frames, bool)
-    clock = loc.clock
-    t0 = time.perf_counter()
+    loop = SessionLoop(loc, odo, descriptor, place_image, frames)
     with loop_threads(cfg.session.loop_threads):
         for k in range(frames):
-            with clock("dataset read / render"):
+            with loop.clock("dataset read / render"):
                 frame = query_ds[k]
-            with clock("odometry"):
-                step = odo.step(frame)
-            odo_ok[k] = k == 0 or step.ok
-            loc.set_frame(frame)
-            with clock("descriptor"):
-                d = descriptor.compute(place_image(frame))
-            out = loc.step(k, ts[k], None if k == 0 else step, d)
-            if out.record is not None:
-                records.append(out.record)
-            if out.state is State.tracking and out.pose is not None:
-                online[k] = out.pose
-                claimed[k] = out.claimed
-            sigma[k] = out.sigma_m
-            state.append((out.state.value, out.session))
+            out = loop.step(frame)
             if progress is not None:
                 progress("localize", k + 1, frames, out.state.value)
-    seconds = time.perf_counter() - t0
-    trace = LoopTrace(ts, online, claimed, np.stack(loc.local), records, sigma, state, seconds, odo_ok)
-    return trace, loc
+    return loop.trace()
 
 
 def _session_scale(cfg: EffectiveConfig, smap) -> tuple[EffectiveConfig, dict[str, Any]]:
@@ -205,9 +163,9 @@ def _recipe(smap, cfg: EffectiveConfig) -> dict[str, Any]:
             "augmented_copies": smap.model_info.get("augmented_copies", 0), "train": smap.model_info.get("train", {})}
 
 
-def _stage_seconds(mres, t_map: float, loc, loc_seconds: float, t_eval: float) -> dict[str, Any]:
+def _stage_seconds(mres, t_map: float, trace: LoopTrace, loc_seconds: float, t_eval: float) -> dict[str, Any]:
     """Where the time went: map stages (built or loaded), the loop's parts per frame, evaluation."""
-    per_frame = loc.clock.to_json()
+    per_frame = trace.stage_seconds
     other = loc_seconds - sum(v["seconds"] for v in per_frame.values())
     return {
         "session": {"map (build or load)": round(t_map, 3), "localize": round(loc_seconds, 3),
@@ -217,68 +175,102 @@ def _stage_seconds(mres, t_map: float, loc, loc_seconds: float, t_eval: float) -
     }
 
 
+class Session:
+    """One ``slam run``: a query traversal localized in the map of its reference."""
+
+    def __init__(self, query: str, map_ref: str | None, cfg: EffectiveConfig, output: Path | None = None,
+                 data_root: Path | None = None, progress: ProgressFn | None = None,
+                 viewer: ViewerOptions | None = None) -> None:
+        self.query, self.map_ref, self.cfg, self.output = query, map_ref, cfg, output
+        self.data_root, self.progress, self.viewer = data_root, progress, viewer
+        self.t_start = time.perf_counter()
+        self.seconds: dict[str, float] = {}
+
+    def run(self) -> SessionResult:
+        self.open()
+        self.map()
+        trace = self.localize()
+        metrics, ev = self.evaluate(trace)
+        return self.write(trace, metrics, ev)
+
+    def open(self) -> None:
+        """Which map, and the query (opened first: a missing query is reported before any mapping)."""
+        self.reference = reference_for(self.query, self.map_ref)
+        resolve_spec(self.reference, self.data_root)  # an unknown reference name fails here, before mapping
+        self.query_ds = open_dataset(self.query, self.data_root, self.cfg)
+        n, cap = len(self.query_ds), self.cfg.session.max_frames
+        self.frames = n if cap is None else min(n, cap)
+        if self.frames < 2:
+            raise ConfigError(f"{self.query}: a localization session needs at least 2 frames, got {self.frames}")
+
+    def map(self) -> None:
+        """Build (or resume) the map, load it, and derive the session's gates from its scale."""
+        self.map_dir = default_map_dir(self.cfg, self.reference)
+        self.mres = build_map(self.reference, self.cfg, self.map_dir, self.data_root, self.progress)
+        self.smap = load_session_map(self.map_dir, self.cfg)
+        self.cfg, self.scale_info = _session_scale(self.cfg, self.smap)
+        # a place-truth file is checked against the map's size now, before the loop
+        self.truth = read_session_truth(self.cfg, len(self.query_ds), len(self.smap.poses), self.frames)
+        self.seconds["map"] = time.perf_counter() - self.t_start
+
+    def localize(self) -> LoopTrace:
+        from slam.pipeline.recognition import make_descriptor
+
+        dc = self.cfg.slam.descriptor
+        t0 = time.perf_counter()
+        trace = localize(self.query_ds, self.smap, self.cfg, make_descriptor(dc.name, dc.params), self.progress, self.frames)
+        self.seconds["localize"] = time.perf_counter() - t0
+        return trace
+
+    def evaluate(self, trace: LoopTrace) -> tuple[dict[str, Any], Any]:
+        from slam.pipeline.results import evaluate_session
+
+        cfg, smap, t0 = self.cfg, self.smap, time.perf_counter()
+        metrics, ev = evaluate_session(self.query, self.query_ds, smap, cfg, trace, self.frames, cfg.slam.output.plots,
+                                       self.truth)
+        self.seconds["evaluate"] = time.perf_counter() - t0
+        metrics.update(_odometry_health(trace, self.map_dir, cfg.slam.odometry.source, self.query))
+        loc_s = self.seconds["localize"]
+        metrics.update({
+            "session_scale": self.scale_info,
+            "frames": self.frames,
+            "seconds": round(loc_s, 3),
+            "fps": round(self.frames / max(loc_s, 1e-9), 3),
+            "map_seconds": round(self.seconds["map"], 3),
+            "map_stages_run": self.mres.stages_run,
+            "position_input": _query_positions(cfg, self.query_ds)[1],
+            "odometry": cfg.slam.odometry.source,
+            "place_recognition": cfg.slam.place_recognition.method,
+            "descriptor": cfg.slam.descriptor.name,
+            "ds": int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)),
+            "recipe": _recipe(smap, cfg),
+            "query": self.query,
+            "reference": self.reference,
+            "map_dir": str(self.map_dir.resolve()),
+            "stage_seconds": _stage_seconds(self.mres, self.seconds["map"], trace, loc_s, self.seconds["evaluate"]),
+        })
+        return metrics, ev
+
+    def write(self, trace: LoopTrace, metrics: dict[str, Any], ev) -> SessionResult:
+        from slam.pipeline.outputs import write_session
+
+        cfg = self.cfg
+        run_dir = make_run_dir(cfg.slam.output.root, self.query, self.output)
+        cfg.save(run_dir / "config.yaml")
+        t0 = time.perf_counter()
+        files = write_session(run_dir, self.query, self.reference, self.smap, cfg, trace, ev, metrics)
+        if self.viewer is not None and self.viewer.enabled:  # the rerun recording (slam.pipeline.viewer)
+            rrd = record_session(self.viewer, self.query_ds, self.smap, trace, ev, f"{self.query} in {self.reference}")
+            if rrd is not None:
+                files["rerun"] = rrd
+        metrics["stage_seconds"]["session"]["write outputs"] = round(time.perf_counter() - t0, 3)
+        metrics["total_seconds"] = round(time.perf_counter() - self.t_start, 3)
+        files["metrics.json"] = atomic_write_json(run_dir / "metrics.json", metrics)  # last, once
+        return SessionResult(run_dir, self.query, self.reference, self.map_dir, metrics, files)
+
+
 def run_session(query: str, map_ref: str | None, cfg: EffectiveConfig, output: Path | None = None,
                 data_root: Path | None = None, progress: ProgressFn | None = None,
                 viewer: ViewerOptions | None = None) -> SessionResult:
-    from slam.pipeline.recognition import make_descriptor
-    from slam.pipeline.outputs import write_session
-    from slam.pipeline.results import evaluate_session
-
-    t_start = time.perf_counter()
-    # 1. which map, and the query (opened first: a missing query is reported before any mapping)
-    reference = reference_for(query, map_ref)
-    resolve_spec(reference, data_root)  # an unknown reference name fails here, before mapping
-    query_ds = open_dataset(query, data_root, cfg)
-    # 2. the map (built or resumed)
-    map_dir = default_map_dir(cfg, reference)
-    mres = build_map(reference, cfg, map_dir, data_root, progress)
-    smap = load_session_map(map_dir, cfg)
-    cfg, scale_info = _session_scale(cfg, smap)
-    t_map = time.perf_counter() - t_start
-    # 3. descriptors of the query (cached), then the loop
-    frames = len(query_ds) if cfg.session.max_frames is None else min(len(query_ds), cfg.session.max_frames)
-    if frames < 2:
-        raise ConfigError(f"{query}: a localization session needs at least 2 frames, got {frames}")
-    dc = cfg.slam.descriptor
-    desc = make_descriptor(dc.name, dc.params)
-    t_loc0 = time.perf_counter()
-    trace, loc = localize(query_ds, smap, cfg, desc, progress, frames)
-    loc_seconds = time.perf_counter() - t_loc0
-    # 4. results
-    run_dir = make_run_dir(cfg.slam.output.root, query, output)
-    cfg.save(run_dir / "config.yaml")
-    _, pos_label = _query_positions(cfg, query_ds)
-    t_eval = time.perf_counter()
-    metrics, ev = evaluate_session(query, query_ds, smap, cfg, trace, loc, frames)
-    t_eval = time.perf_counter() - t_eval
-    metrics.update(_odometry_health(trace, map_dir, cfg.slam.odometry.source, query))
-    metrics["session_scale"] = scale_info
-    metrics.update({
-        "frames": frames,
-        "seconds": round(loc_seconds, 3),
-        "fps": round(frames / max(loc_seconds, 1e-9), 3),
-        "map_seconds": round(t_map, 3),
-        "map_stages_run": mres.stages_run,
-        "total_seconds": round(time.perf_counter() - t_start, 3),
-        "position_input": pos_label,
-        "odometry": cfg.slam.odometry.source,
-        "place_recognition": cfg.slam.place_recognition.method,
-        "descriptor": cfg.slam.descriptor.name,
-        "ds": int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)),
-        "recipe": _recipe(smap, cfg),
-        "query": query,
-        "reference": reference,
-        "map_dir": str(map_dir.resolve()),
-    })
-    metrics["stage_seconds"] = _stage_seconds(mres, t_map, loc, loc_seconds, t_eval)
-    t_write = time.perf_counter()
-    files = write_session(run_dir, query, reference, query_ds, smap, cfg, trace, loc, ev, metrics)
-    # the outputs' own time is known only after they are written: metrics.json gets it too
-    metrics["stage_seconds"]["session"]["write outputs"] = round(time.perf_counter() - t_write, 3)
-    metrics["total_seconds"] = round(time.perf_counter() - t_start, 3)
-    atomic_write_json(run_dir / "metrics.json", metrics)
-    if viewer is not None and viewer.enabled:  # the rerun recording (slam.pipeline.viewer)
-        rrd = record_session(viewer, query_ds, smap, trace, ev, f"{query} in {reference}")
-        if rrd is not None:
-            files["rerun"] = rrd
-    return SessionResult(run_dir, query, reference, map_dir, metrics, files)
+    """``Session(...).run()``: the whole `slam run` of ``query`` in the map of ``map_ref``."""
+    return Session(query, map_ref, cfg, output, data_root, progress, viewer).run()

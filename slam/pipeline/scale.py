@@ -22,14 +22,14 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from slam.fileio import atomic_write_json
-from slam.pipeline.settings import EffectiveConfig, extend_bound
+from slam.pipeline.settings import EffectiveConfig, extend_bound, set_fields
 
 log = logging.getLogger(__name__)
 
@@ -39,24 +39,24 @@ DEPTH_SAMPLES = 16  # frames sampled along the reference for the depth statistic
 DEPTH_PER_SPACING = 3.0
 # session.<field> (or backend.<field>) = factor x scene depth. The town's tuned value / 8.23 m.
 FACTORS: dict[str, float] = {
-    "session.consistency_m": 0.25,  # 2 m: rms of agreeing matches after the rigid fit
-    "session.gate_m": 0.75,  # 6 m: a match this far from the prediction is not the same place
-    "session.claim_sigma_m": 0.5,  # 4 m: position sigma up to which the system claims a pose
-    "session.verify_max_offset_m": 0.6,  # 5 m: a verified pose farther from its view is implausible
-    "session.place_tolerance_m": 0.6,  # 5 m: a place match is correct within this (evaluation)
-    "session.anchor_prior_trans_sigma_m": 1.2,  # 10 m: weak prior at the anchoring frame
-    "session.lost_above_sigma_m": 6.0,  # 50 m: position sigma above which the session is lost
-    "session.lost_after_distance_m": 25.0,  # 200 m: travelled without an accepted constraint
-    "session.verified_sigma_m": 0.06,  # 0.5 m: translation sigma of a verified relative pose
+    "session.relocalization.consistency_m": 0.25,  # 2 m: rms of agreeing matches after the rigid fit
+    "session.tracking.gate_m": 0.75,  # 6 m: a match this far from the prediction is not the same place
+    "session.tracking.claim_sigma_m": 0.5,  # 4 m: position sigma up to which the system claims a pose
+    "session.verification.max_offset_m": 0.6,  # 5 m: a verified pose farther from its view is implausible
+    "session.evaluation.place_tolerance_m": 0.6,  # 5 m: a place match is correct within this (evaluation)
+    "session.relocalization.anchor_prior_trans_sigma_m": 1.2,  # 10 m: weak prior at the anchoring frame
+    "session.loss.above_sigma_m": 6.0,  # 50 m: position sigma above which the session is lost
+    "session.loss.after_distance_m": 25.0,  # 200 m: travelled without an accepted constraint
+    "session.verification.sigma_m": 0.06,  # 0.5 m: translation sigma of a verified relative pose
     "backend.place_position_sigma_m": 0.6,  # 5 m: position sigma of an appearance-only match
     # travel between two appearance-only constraints (their errors are one offset between views
     # until the camera has moved about this far); 2 m in the town, below its 2.7 m frame spacing
-    "session.appearance_spacing_m": 0.25,
+    "session.tracking.appearance_spacing_m": 0.25,
 }
 # Derived only from a measured depth; 0 (every match) when the depth is a guess from the spacing:
 # on Nordland (no depth) 0.25 x the guessed 720 m skipped matches of the slow stretches, which
 # are 240 m apart and independent, and reloc recall at 5 m fell from 0.487 to 0.457.
-NEEDS_MEASURED_DEPTH = frozenset({"session.appearance_spacing_m"})
+NEEDS_MEASURED_DEPTH = frozenset({"session.tracking.appearance_spacing_m"})
 NO_DEPTH = "place spacing (no depth sensor)"
 # A failed odometry step is the source's constant-velocity guess. How wrong a run of such guesses
 # gets is a fact of the vehicle's motion: measured on the reference by replaying the guess over
@@ -198,9 +198,10 @@ def load_scale(map_dir: Path) -> SceneScale | None:
 
 
 def _setting(cfg: EffectiveConfig, key: str) -> Any:
-    """The value of a FACTORS key (``session.x`` or ``backend.x``) in ``cfg``."""
-    section, name = key.split(".")
-    return getattr(cfg.session if section == "session" else cfg.slam.backend, name)
+    """The value of a FACTORS key (``session.<group>.x`` or ``backend.x``) in ``cfg``."""
+    from slam.pipeline.stages import read_field
+
+    return read_field(cfg, key if key.startswith("session.") else f"slam.{key}")
 
 
 def unresolved(cfg: EffectiveConfig) -> list[str]:
@@ -227,12 +228,10 @@ def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveCon
     guessed = not scale.measured_depth
     derived = {k: 0.0 if guessed and k in NEEDS_MEASURED_DEPTH else round(FACTORS[k] * scale.scene_depth_m, 4)
                for k in unresolved(cfg)}
-    s = cfg.session
-    if s.fallback_gap_rot_rad is None and scale.gap_rot_rad:
-        derived["session.fallback_gap_rot_rad"] = [round(x, 6) for x in scale.gap_rot_rad]
-    if s.fallback_gap_trans_m is None and scale.gap_trans_m:
-        derived["session.fallback_gap_trans_m"] = [round(x, 6) for x in scale.gap_trans_m]
-    session = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("session.")}
-    backend = {k.split(".")[1]: v for k, v in derived.items() if k.startswith("backend.")}
-    out = EffectiveConfig(replace(cfg.slam, backend=replace(cfg.slam.backend, **backend)), replace(cfg.session, **session))
+    loss = cfg.session.loss
+    if loss.fallback_gap_rot_rad is None and scale.gap_rot_rad:
+        derived["session.loss.fallback_gap_rot_rad"] = [round(x, 6) for x in scale.gap_rot_rad]
+    if loss.fallback_gap_trans_m is None and scale.gap_trans_m:
+        derived["session.loss.fallback_gap_trans_m"] = [round(x, 6) for x in scale.gap_trans_m]
+    out = set_fields(cfg, derived)
     return out, derived

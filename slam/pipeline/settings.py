@@ -18,18 +18,23 @@ from slam.fileio import atomic_write_text
 
 
 @dataclass
-class SessionParams:
-    # --- mapping: in-session loop closures ---------------------------------------------------
+class MappingParams:
+    """The map of the reference: in-session loop closures and the place model."""
+
     loop_method: str = "single"  # recognizer that searches the reference against itself
     loop_exclude_frames: int = 50  # ignore candidates this close in time (they are odometry's job)
     loop_min_score: float = 0.0  # minimum recognizer confidence for a loop candidate
-    # --- mapping: the place model ----------------------------------------------------------------
     # photometrically augmented copies of the reference images DeepSeqSLAM is fitted with (each
     # training window frame picks one of the copies; slam.vpr_run.reference_augmentation)
     augment_copies: int = 0
-    # --- localization: gating of place matches -------------------------------------------------
+
+
+@dataclass
+class RelocalizationParams:
+    """LOST -> TRACKING: when recent matches are trusted to join the session to the map.
+    Metric settings left None are derived from the data's scale (slam.pipeline.scale.FACTORS)."""
+
     consistency_window: int = 8  # consecutive matches that must agree with odometry to (re)localize
-    # Metric settings left None are derived from the data's scale (slam.pipeline.scale.FACTORS)
     consistency_m: float | None = None  # rms residual of those matches after a rigid fit to odometry
     # fewer consistent matches relocalize when the newest is geometrically verified (0: off)
     consistency_window_verified: int = 0
@@ -39,55 +44,68 @@ class SessionParams:
     # handheld camera's matches span centimetres, never the span an appearance fit needs.
     geometric_relocalization: int = 3
     geometric_agreement_deg: float = 5.0
-    # while tracking, a match is accepted when its place lies within max(gate_m, gate_sigmas x the
-    # estimate's marginal position sigma) of the prediction: the gate widens with the drift
+    # a weak pose prior at the anchoring frame: position-only matches along a straight road leave
+    # the roll about the road unobservable; this keeps the system well posed without pulling it
+    anchor_prior_rot_sigma_rad: float = 0.3
+    anchor_prior_trans_sigma_m: float | None = None
+
+
+@dataclass
+class TrackingParams:
+    """TRACKING: how a match becomes a constraint, and when the system claims a pose."""
+
+    # a match is accepted when its place lies within max(gate_m, gate_sigmas x the estimate's
+    # marginal position sigma) of the prediction: the gate widens with the drift
     gate_m: float | None = None
     gate_sigmas: float = 3.0
     # the backend's own chi2 test on top (none | chi2); off by default: with the backend of
     # this checkout an incremental update after a chi2 flush can report an indeterminate system
     place_gating: str = "none"
-    min_score: float | None = None  # confidence gate; None: place_recognition.min_score
-    # a weak pose prior at the anchoring frame: position-only matches along a straight road leave
-    # the roll about the road unobservable; this keeps the system well posed without pulling it
-    anchor_prior_rot_sigma_rad: float = 0.3
-    anchor_prior_trans_sigma_m: float | None = None
+    min_score: float | None = None  # confidence gate of every match; None: place_recognition.min_score
     # an unverified match says "the query is at reference place r": its position (backend's
-    # place_position_sigma_m) and, as "pose", also roughly its heading (same route, same direction;
-    # appearance changes with the viewing direction), which keeps the heading from drifting
+    # place_position_sigma_m) and, as "pose", also roughly its heading (same route, same direction).
     # none: only verified matches become constraints (agreeing unverified ones keep the session
-    # tracking): for a handheld camera, whose matched reference views lie ~0.6 m away in a
-    # kitchen, place-level constraints pull a 4 cm odometry off by decimetres (7-Scenes halves:
-    # fused ATE 0.36 m with pose, 0.08 m with none). auto: an unverified match is a "pose"
-    # constraint only once the camera has moved appearance_spacing_m since the last one (their errors are the same offset between views until then; reacquire._skip_appearance)
+    # tracking). auto: an unverified match is a "pose" constraint only once the camera has moved
+    # appearance_spacing_m since the last one (their errors are one offset between views until
+    # then; reacquire.MatchPolicy.skip_appearance). Measurements: docs/presets.md.
     appearance_constraint: str = "auto"  # auto | pose | position | none
     appearance_spacing_m: float | None = None  # auto: travel between appearance-only constraints
     appearance_rot_sigma_deg: float = 15.0
-    verify_every: int = 5  # verify every n-th accepted match (each one loads the reference frame)
-    verify: bool = True  # geometric verification where images and calibration allow
-    # keyword arguments of loop_closure.verification.verify for the localization session's matches
-    # (features, min_inliers, ratio, ransac_px, max_depth); the mapping session's loop closures
-    # keep verify's defaults (a false loop bends the whole map, a false match while tracking is
-    # also gated by the estimate)
-    verification: dict[str, Any] = field(default_factory=dict)
-    # a verified pose farther than this from its reference view is implausible for the same route
-    verify_max_offset_m: float | None = None
-    verify_max_angle_deg: float = 15.0
-    # while tracking, a frame with no accepted match is verified against the map place nearest to
-    # its predicted pose (when that lies within gate_m): the map tracks the pose when the place
-    # recognizer or the odometry fail (0: off; n: at most every n-th frame)
+    # a frame with no accepted match is verified against the map place nearest to its predicted
+    # pose (when that lies within gate_m): the map tracks the pose when the place recognizer or
+    # the odometry fail (0: off; n: at most every n-th frame)
     track_map_every: int = 0
-    verified_sigma_m: float | None = None  # translation sigma of a verified relative-pose constraint
-    verified_sigma_deg: float = 3.0
     # the system claims to be localized while tracking AND the marginal position sigma of the
     # current frame (iSAM2) is below this: during long odometry-only stretches it stops claiming
     claim_sigma_m: float | None = None
     claim_sigma_deg: float = 180.0  # ... and the marginal heading sigma (deg) below this
-    # --- tracking loss --------------------------------------------------------------------------
-    lost_after_odometry_failures: int = 10  # consecutive failed odometry steps -> lost
-    # consecutive self-consistent matches the estimate contradicts -> lost (None: never)
-    lost_after_rejections: int | None = 15
-    lost_after_distance_m: float | None = None  # travelled without any accepted constraint -> lost
-    lost_above_sigma_m: float | None = None  # marginal position sigma above this -> lost
+
+
+@dataclass
+class VerificationParams:
+    """Geometric verification of place matches (PnP with depth / stereo, essential matrix for mono)."""
+
+    enabled: bool = True  # where images and calibration allow
+    every: int = 5  # verify every n-th accepted match while tracking (each one loads the reference frame)
+    # keyword arguments of loop_closure.verification.verify for the localization session's matches
+    # (features, min_inliers, ratio, ransac_px, max_depth); the mapping session's loop closures
+    # keep verify's defaults (a false loop bends the whole map)
+    params: dict[str, Any] = field(default_factory=dict)
+    # a verified pose farther than this from its reference view is implausible for the same route
+    max_offset_m: float | None = None
+    max_angle_deg: float = 15.0
+    sigma_m: float | None = None  # translation sigma of a verified relative-pose constraint
+    sigma_deg: float = 3.0
+
+
+@dataclass
+class LossParams:
+    """TRACKING -> LOST, and the edge of a failed odometry step."""
+
+    after_odometry_failures: int = 10  # consecutive failed odometry steps -> lost
+    after_rejections: int | None = 15  # consecutive self-consistent matches the estimate contradicts (None: never)
+    after_distance_m: float | None = None  # travelled without any accepted constraint -> lost
+    above_sigma_m: float | None = None  # marginal position sigma above this -> lost
     # The edge of a failed odometry step (the source's constant-velocity guess). Explicit sigmas
     # give the n-th failed step in a row n x these; left None, the step's sigma follows the
     # reference's measured gap errors (fallback_gap_*: the accumulated error bound after n guesses,
@@ -96,17 +114,61 @@ class SessionParams:
     fallback_trans_sigma_m: float | None = None
     fallback_gap_rot_rad: list[float] | None = None  # (n,) accumulated bound after 1..n guesses
     fallback_gap_trans_m: list[float] | None = None
-    # --- compute ---------------------------------------------------------------------------------
-    # threads (BLAS, OpenMP, torch) in the per-frame loop; None: the libraries' defaults. Its work
-    # is small matrix products where a second thread mostly spin-waits: one DeepSeqSLAM query
-    # (2048 units) took 1.3-1.6 s wall / 0.82-1.03 s CPU with the default 2 threads and 0.41-0.58 s
-    # / 0.28-0.30 s with 1, on the shared 2-core machine
-    loop_threads: int | None = 1
-    # --- evaluation -------------------------------------------------------------------------------
+
+
+@dataclass
+class EvaluationParams:
     place_tolerance_m: float | None = None  # a place match is correct when the frames' gt are this close
+    # a place-truth file (.npy VPR-Bench rows, .npz GThard / GTsoft, .csv query,reference) for the
+    # place metrics instead of the poses (`slam run --ground-truth`); never read by the loop
+    ground_truth: str | None = None
+
+
+@dataclass
+class SessionParams:
+    """The ``session:`` section: one group per part of the session."""
+
+    mapping: MappingParams = field(default_factory=MappingParams)
+    relocalization: RelocalizationParams = field(default_factory=RelocalizationParams)
+    tracking: TrackingParams = field(default_factory=TrackingParams)
+    verification: VerificationParams = field(default_factory=VerificationParams)
+    loss: LossParams = field(default_factory=LossParams)
+    evaluation: EvaluationParams = field(default_factory=EvaluationParams)
+    # threads (BLAS, OpenMP, torch) in the per-frame loop; None: the libraries' defaults. Its work
+    # is small matrix products where a second thread mostly spin-waits (docs/presets.md)
+    loop_threads: int | None = 1
     max_frames: int | None = None  # use only the first N query frames (quick looks)
     dataset_options: dict[str, Any] = field(default_factory=dict)  # passed to both datasets' loaders
     preset: str | None = None  # the named preset applied under the config file (slam.pipeline.presets)
+
+
+# where each key of the former flat ``session:`` section lives now (a flat key is an error that says so)
+MOVED_KEYS: dict[str, str] = {
+    f"{old}": f"{group}.{new}" for group, cls, renames in (
+        ("mapping", MappingParams, {}), ("relocalization", RelocalizationParams, {}), ("tracking", TrackingParams, {}),
+        ("verification", VerificationParams, {"verify": "enabled", "verify_every": "every", "verification": "params",
+                                              "verify_max_offset_m": "max_offset_m", "verify_max_angle_deg": "max_angle_deg",
+                                              "verified_sigma_m": "sigma_m", "verified_sigma_deg": "sigma_deg"}),
+        ("loss", LossParams, {"lost_after_odometry_failures": "after_odometry_failures",
+                              "lost_after_rejections": "after_rejections", "lost_after_distance_m": "after_distance_m",
+                              "lost_above_sigma_m": "above_sigma_m"}),
+        ("evaluation", EvaluationParams, {}))
+    for old, new in [*((f, f) for f in cls.__dataclass_fields__ if f not in renames.values()), *renames.items()]
+}
+
+
+def set_fields(cfg: "EffectiveConfig", values: dict[str, Any]) -> "EffectiveConfig":
+    """``cfg`` with the dotted ``session.*`` / ``backend.*`` (any depth) paths set to ``values``."""
+    nested: dict[str, Any] = {}
+    for path, v in values.items():
+        *parents, leaf = path.split(".")
+        d = nested
+        for p in parents:
+            d = d.setdefault(p, {})
+        d[leaf] = v
+    session = nested.pop("session", {})
+    slam = apply_overrides(cfg.slam, nested, where="derived") if nested else cfg.slam
+    return EffectiveConfig(slam, apply_overrides(cfg.session, session, where="derived.session") if session else cfg.session)
 
 
 @dataclass
@@ -157,8 +219,9 @@ def _gap_sigma(explicit: float | None, gap: list[float] | None, default: float, 
 def fallback_information(s: SessionParams, n: int) -> np.ndarray:
     """(6, 6) information of the n-th (n >= 1) failed odometry step in a row (see SessionParams)."""
     n = max(1, int(n))
-    r = _gap_sigma(s.fallback_rot_sigma_rad, s.fallback_gap_rot_rad, FALLBACK_ROT_SIGMA_RAD, n)
-    t = _gap_sigma(s.fallback_trans_sigma_m, s.fallback_gap_trans_m, FALLBACK_TRANS_SIGMA_M, n)
+    g = s.loss
+    r = _gap_sigma(g.fallback_rot_sigma_rad, g.fallback_gap_rot_rad, FALLBACK_ROT_SIGMA_RAD, n)
+    t = _gap_sigma(g.fallback_trans_sigma_m, g.fallback_gap_trans_m, FALLBACK_TRANS_SIGMA_M, n)
     return np.diag([r**-2] * 3 + [t**-2] * 3)
 
 
@@ -167,6 +230,17 @@ def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     for k, v in b.items():
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+def _check_moved(session: dict[str, Any], where: str) -> None:
+    """A key of the former flat ``session:`` section: a one-line error naming its new place."""
+    from slam.errors import ConfigError
+
+    groups = set(SessionParams.__dataclass_fields__)
+    for key in session:
+        if key in MOVED_KEYS and key not in groups:
+            raise ConfigError(f"{where}: {key!r} is now session.{MOVED_KEYS[key]} (the session section is grouped: "
+                              f"{', '.join(sorted(groups))})")
 
 
 def load_session_config(path: Path | str | None, overrides: dict[str, Any] | None = None,
@@ -181,9 +255,10 @@ def load_session_config(path: Path | str | None, overrides: dict[str, Any] | Non
     overrides = dict(overrides or {})
     session = _merge(session, overrides.pop("session", {}) or {})
     cfg = apply_overrides(cfg, overrides, where="command line")
+    _check_moved(session, f"{where}.session")
     params = apply_overrides(SessionParams(), session, where=f"{where}.session")
     params.preset = preset_name
     return EffectiveConfig(cfg, params)
 
 
-__all__ = ["EffectiveConfig", "SessionParams", "fallback_information", "load_session_config", "load_config"]
+__all__ = ["EffectiveConfig", "SessionParams", "MOVED_KEYS", "set_fields", "fallback_information", "load_session_config", "load_config"]

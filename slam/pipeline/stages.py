@@ -66,7 +66,7 @@ class StageStore:
 class StageSpec:
     """What a stage reads: its fingerprint is computed from this declaration, never hand-listed.
 
-    ``reads``: dotted paths into the EffectiveConfig (``"session.verify"``, ``"slam.backend"`` for
+    ``reads``: dotted paths into the EffectiveConfig (``"session.verification.enabled"``, ``"slam.backend"`` for
     a whole section), read after the map's scale is resolved (so derived gates count); ``after``:
     the stages whose products it consumes (their fingerprints chain in); ``version``: bump when
     the stage's code changes what it produces for the same inputs.

@@ -186,7 +186,7 @@ def _open_stream(opts: ViewerOptions, name: str):
 
 
 def record_session(opts: ViewerOptions, query_ds, smap, trace, ev, name: str = "slam run") -> Path | None:
-    """Record a finished session (``run.LoopTrace`` ``trace``, ``mapfile.SessionMap`` ``smap``,
+    """Record a finished session (``trace.LoopTrace`` ``trace``, ``mapfile.SessionMap`` ``smap``,
     ``results.SessionEvaluation`` ``ev``); returns the .rrd written (None when only spawned).
     Reloads each query frame for its image (the loop keeps none)."""
     import rerun as rr

@@ -39,13 +39,15 @@ def test_frozen_source_says_so_even_when_it_claims_success():
 
 def test_session_reports_and_warns(tmp_path, caplog):
     from slam.pipeline.odometry import OdometryChain
-    from slam.pipeline.run import LoopTrace, _odometry_health
+    from slam.pipeline.run import _odometry_health
+    from slam.pipeline.trace import LoopTrace
 
     n = 12
     local = np.repeat(np.eye(4)[None], n, axis=0)  # frozen query odometry
     ok = np.zeros(n, bool)
     ok[0] = True
-    trace = LoopTrace(np.arange(n, dtype=float), local, np.zeros(n, bool), local, [], np.full(n, np.inf), [], 0.0, ok)
+    trace = LoopTrace(np.arange(n, dtype=float), local, np.zeros(n, bool), local, [], np.full(n, np.inf), [], 0.0, ok,
+                      local, np.zeros((n, 4), np.float32), None)
     OdometryChain(np.arange(n, dtype=float), _steps(n), np.zeros((n, 6, 6)), np.ones(n, bool)).save(tmp_path / "odometry.npz")
     with caplog.at_level(logging.WARNING):
         m = _odometry_health(trace, tmp_path, "stereo", "q")

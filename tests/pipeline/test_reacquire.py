@@ -12,7 +12,16 @@ from slam.evaluation.reloc import evaluate_relocalization
 from slam.geometry import from_rotvec, inverse
 from slam.pipeline.localization import Localizer, State
 from slam.pipeline.relocalize import consistent_anchor
-from slam.pipeline.settings import fallback_information, load_session_config
+from slam.pipeline.settings import MOVED_KEYS, fallback_information, load_session_config
+
+
+def nested(flat: dict) -> dict:
+    """The ``session:`` overrides of the flat names the tests read best (MOVED_KEYS: their groups)."""
+    out: dict = {}
+    for k, v in flat.items():
+        group, name = MOVED_KEYS[k].split(".")
+        out.setdefault(group, {})[name] = v
+    return out
 from .test_localizer import route
 
 WRONG_RUN = 13  # frames 0..12: a confidently, consistently wrong run of matches (perceptual aliasing)
@@ -63,7 +72,7 @@ def run(session: dict, n=200, outage=range(0), odo_fail=range(0), verifier=True)
     rng = np.random.default_rng(5)
     ref = route(n, 3.0)
     gt = route(n, 3.0, lateral=1.0)
-    cfg = load_session_config(None, {"session": session})
+    cfg = load_session_config(None, {"session": nested(session)})
     ver = TruthVerifier(ref, gt) if verifier else None
     loc = Localizer(cfg, ref, AliasedRecognizer(ref, gt, outage), (0, 1), ver, _Frame)
     info = np.diag([1e4] * 3 + [1e2] * 3)
@@ -76,15 +85,14 @@ def run(session: dict, n=200, outage=range(0), odo_fail=range(0), verifier=True)
             # a failed step: the constant-velocity guess of a straight road
             odo = OdometryStep(from_rotvec([0, 0, 0], [3.0, 0, 0]), np.zeros((6, 6)), False) if k in odo_fail else \
                 OdometryStep(rel, info, True)
-        loc.set_frame(_Frame(k))
-        out = loc.step(k, float(k), odo, np.zeros(4, np.float32))
+        out = loc.step(k, float(k), odo, np.zeros(4, np.float32), _Frame(k))
         if out.state is State.tracking:
             online[k], claimed[k] = out.pose, out.claimed
     return evaluate_relocalization(online, claimed, gt), loc
 
 
 def test_fallback_information_grows_with_failures_in_a_row():
-    s = load_session_config(None, {"session": {"fallback_rot_sigma_rad": 0.02, "fallback_trans_sigma_m": 0.4}}).session
+    s = load_session_config(None, {"session": nested({"fallback_rot_sigma_rad": 0.02, "fallback_trans_sigma_m": 0.4})}).session
     one, four = fallback_information(s, 1), fallback_information(s, 4)
     assert np.allclose(np.sqrt(1 / np.diag(one)), [0.02] * 3 + [0.4] * 3)
     assert np.allclose(np.diag(one) / np.diag(four), 16.0)
@@ -94,7 +102,7 @@ def test_fallback_from_the_measured_gap_errors_sums_to_the_bound():
     """With a measured gap model, n failed steps in a row accumulate (in variance) exactly the
     measured bound after n guesses, and past the measured gaps the bound keeps growing."""
     gap_r, gap_t = [0.01, 0.03, 0.06], [0.2, 0.5, 0.9]
-    s = load_session_config(None, {"session": {"fallback_gap_rot_rad": gap_r, "fallback_gap_trans_m": gap_t}}).session
+    s = load_session_config(None, {"session": nested({"fallback_gap_rot_rad": gap_r, "fallback_gap_trans_m": gap_t})}).session
     sig = np.array([np.sqrt(1 / np.diag(fallback_information(s, n)))[[0, 3]] for n in range(1, 6)])  # (5, 2)
     cum = np.sqrt(np.cumsum(sig**2, axis=0))
     np.testing.assert_allclose(cum[:3, 0], gap_r, rtol=1e-9)
@@ -102,10 +110,10 @@ def test_fallback_from_the_measured_gap_errors_sums_to_the_bound():
     np.testing.assert_allclose(cum[3:, 0], [0.09, 0.12], rtol=1e-9)  # linear growth of the last step
     # a bound that stops growing (rotation saturating at pi) never makes a guessed step surer
     # than the first one
-    s3 = load_session_config(None, {"session": {"fallback_gap_rot_rad": [1.6, 2.7, 2.7, 2.7]}}).session
+    s3 = load_session_config(None, {"session": nested({"fallback_gap_rot_rad": [1.6, 2.7, 2.7, 2.7]})}).session
     assert [np.sqrt(1 / fallback_information(s3, n)[0, 0]) for n in (3, 4, 6)] == pytest.approx([1.6] * 3)
     # an explicit sigma still wins over the measured model
-    s2 = load_session_config(None, {"session": {"fallback_gap_rot_rad": gap_r, "fallback_rot_sigma_rad": 0.5}}).session
+    s2 = load_session_config(None, {"session": nested({"fallback_gap_rot_rad": gap_r, "fallback_rot_sigma_rad": 0.5})}).session
     assert np.sqrt(1 / fallback_information(s2, 2)[0, 0]) == pytest.approx(1.0)
 
 
@@ -188,7 +196,7 @@ def test_a_query_that_jumps_is_lost_and_relocalizes_again():
     JUMP = 80
     gt = np.concatenate([full[:JUMP], full[140:240]])
     n = len(gt)
-    cfg = load_session_config(None, {"session": {"lost_after_rejections": 8}})
+    cfg = load_session_config(None, {"session": nested({"lost_after_rejections": 8})})
     loc = Localizer(cfg, ref, TruePlaces(ref, gt), (0, 1), TruthVerifier(ref, gt), _Frame)
     info = np.diag([1e4] * 3 + [1e2] * 3)
     states, claimed_ok, claimed = [], [], []
@@ -199,8 +207,7 @@ def test_a_query_that_jumps_is_lost_and_relocalizes_again():
         elif k > 0:
             rel = inverse(gt[k - 1]) @ gt[k] @ from_rotvec([0, 0, rng.normal(0, 0.002)], rng.normal(0, 0.02, 3))
             odo = OdometryStep(rel, info, True)
-        loc.set_frame(_Frame(k))
-        out = loc.step(k, float(k), odo, np.zeros(4, np.float32))
+        out = loc.step(k, float(k), odo, np.zeros(4, np.float32), _Frame(k))
         states.append((out.state, out.session))
         if out.state is State.tracking and out.claimed:
             claimed.append(k)

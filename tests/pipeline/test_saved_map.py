@@ -202,3 +202,36 @@ def test_the_query_ground_truth_never_changes_the_estimate(built, monkeypatch, t
     rb = [(r["ref_idx"], r["accepted"]) for r in csv.DictReader(open(root / "run2" / "place_matches.csv"))]
     assert ra == rb
     assert g["ate_rmse_m"] > 100  # the evaluation did see the garbage
+
+
+@pytest.mark.timeout(900)
+def test_run_ground_truth_file_gives_the_place_metrics_of_the_poses(built, tmp_path, capsys):
+    """`slam run --ground-truth` with the truth the poses imply (frames within the place
+    tolerance) reproduces the place metrics of the pose-based evaluation; the trajectory is untouched."""
+    from slam.pipeline.adapters import per_frame_gt
+    from slam.pipeline.mapping import open_dataset
+    from slam.pipeline.settings import load_session_config
+
+    root, cfg, _ = built
+    two = json.loads((root / "run2" / "metrics.json").read_text())
+    tol = two["session_scale"]["derived"]["session.evaluation.place_tolerance_m"]
+    c = load_session_config(cfg)
+    q = per_frame_gt(open_dataset("synthetic-night", None, c), FRAMES)[:, :3, 3]
+    r = per_frame_gt(open_dataset("synthetic-day", None, c), FRAMES)[:, :3, 3]
+    truth = np.linalg.norm(q[:, None] - r[None], axis=2) <= tol
+    path = tmp_path / "truth.csv"
+    path.write_text("query,reference\n" + "".join(f"{i},{j}\n" for i, j in zip(*np.nonzero(truth))))
+    out = tmp_path / "run_gt"
+    assert main(["run", "--config", str(cfg), "--output", str(out), "--quiet", "--ground-truth", str(path)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["ground_truth"].startswith(str(path)) and "ground-truth file" in m["place_tolerance"]
+    for k in ("place_recall_at_1", "pr_auc", "accepted_matches_precision", "reloc_recall", "ate_rmse_m"):
+        assert m[k] == pytest.approx(two[k], abs=1e-12), k
+    assert (out / "trajectory.tum").read_text() == (root / "run2" / "trajectory.tum").read_text()
+    # a truth file made for other sizes: one line naming the file, exit 1
+    bad = tmp_path / "short.npz"
+    np.savez(bad, GThard=truth[:-1].T)
+    capsys.readouterr()
+    assert main(["run", "--config", str(cfg), "--output", str(tmp_path / "bad"), "--quiet", "--ground-truth", str(bad)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "short.npz" in err[0]

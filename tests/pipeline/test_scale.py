@@ -18,25 +18,25 @@ def test_same_config_different_scales_give_different_gates():
     kitchen, d2 = resolve_scale(cfg, SceneScale(1.85, 0.013, "depth image"))
     assert not unresolved(street) and not unresolved(kitchen)
     # the town keeps the settings it was tuned at (2 m, 6 m, 4 m, 5 m), to rounding
-    assert abs(street.session.consistency_m - 2.0) < 0.1 and abs(street.session.gate_m - 6.0) < 0.2
-    assert abs(street.session.claim_sigma_m - 4.0) < 0.2 and abs(street.session.place_tolerance_m - 5.0) < 0.1
+    assert abs(street.session.relocalization.consistency_m - 2.0) < 0.1 and abs(street.session.tracking.gate_m - 6.0) < 0.2
+    assert abs(street.session.tracking.claim_sigma_m - 4.0) < 0.2 and abs(street.session.evaluation.place_tolerance_m - 5.0) < 0.1
     for key in FACTORS:
         assert d1[key] / d2[key] == pytest.approx(8.23 / 1.85, rel=1e-3), key
-    assert kitchen.session.place_tolerance_m < 1.2 and kitchen.slam.backend.place_position_sigma_m < 1.2
+    assert kitchen.session.evaluation.place_tolerance_m < 1.2 and kitchen.slam.backend.place_position_sigma_m < 1.2
 
 
 def test_without_measured_depth_no_match_is_skipped():
     from slam.pipeline.scale import NO_DEPTH
 
     cfg, derived = resolve_scale(load_session_config(None), SceneScale(720.0, 240.0, NO_DEPTH))
-    assert cfg.session.appearance_spacing_m == 0.0 and cfg.session.gate_m == pytest.approx(540.0)
+    assert cfg.session.tracking.appearance_spacing_m == 0.0 and cfg.session.tracking.gate_m == pytest.approx(540.0)
 
 
 def test_explicit_values_win():
-    cfg = load_session_config(None, {"session": {"gate_m": 42.0}, "backend": {"place_position_sigma_m": 7.0}})
+    cfg = load_session_config(None, {"session": {"tracking": {"gate_m": 42.0}}, "backend": {"place_position_sigma_m": 7.0}})
     out, derived = resolve_scale(cfg, SceneScale(1.0, 0.1, "depth image"))
-    assert out.session.gate_m == 42.0 and out.slam.backend.place_position_sigma_m == 7.0
-    assert "session.gate_m" not in derived and "session.consistency_m" in derived
+    assert out.session.tracking.gate_m == 42.0 and out.slam.backend.place_position_sigma_m == 7.0
+    assert "session.tracking.gate_m" not in derived and "session.relocalization.consistency_m" in derived
 
 
 def test_measured_from_the_town_depth():
@@ -58,7 +58,7 @@ def test_measured_from_an_indoor_rgbd_sequence():
     sc = measure_scale(ds, poses)
     assert sc.depth_source == "depth image" and 1.0 < sc.scene_depth_m < 3.0  # a kitchen, not a street
     cfg, _ = resolve_scale(load_session_config(None), sc)
-    assert cfg.session.consistency_m < 1.0 and cfg.session.gate_m < 2.0
+    assert cfg.session.relocalization.consistency_m < 1.0 and cfg.session.tracking.gate_m < 2.0
 
 
 def test_reloc_radii_follow_the_tolerance_and_keep_the_fixed_ones():
@@ -112,11 +112,11 @@ def test_constant_velocity_gap_errors_follow_the_motion():
 def test_gap_errors_become_the_fallback_of_a_session(tmp_path):
     sc = SceneScale(8.0, 2.7, "stereo", (0.01, 0.03), (0.2, 0.5))
     cfg, derived = resolve_scale(load_session_config(None), sc)
-    assert cfg.session.fallback_gap_rot_rad == [0.01, 0.03] and cfg.session.fallback_gap_trans_m == [0.2, 0.5]
-    assert derived["session.fallback_gap_rot_rad"] == [0.01, 0.03]
+    assert cfg.session.loss.fallback_gap_rot_rad == [0.01, 0.03] and cfg.session.loss.fallback_gap_trans_m == [0.2, 0.5]
+    assert derived["session.loss.fallback_gap_rot_rad"] == [0.01, 0.03]
     # an explicit gap model in the config wins
-    cfg2, _ = resolve_scale(load_session_config(None, {"session": {"fallback_gap_rot_rad": [0.5]}}), sc)
-    assert cfg2.session.fallback_gap_rot_rad == [0.5]
+    cfg2, _ = resolve_scale(load_session_config(None, {"session": {"loss": {"fallback_gap_rot_rad": [0.5]}}}), sc)
+    assert cfg2.session.loss.fallback_gap_rot_rad == [0.5]
     # scale.json round trip keeps them; an old scale.json without them is measured again
     from slam.pipeline.scale import load_scale, save_scale
 

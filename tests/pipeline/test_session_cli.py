@@ -26,9 +26,9 @@ def test_loader_path_needs_map():
 
 def test_config_sections_and_overrides(tmp_path):
     p = tmp_path / "c.yaml"
-    p.write_text("place_recognition: {ds: 4}\nsession: {gate_m: 7.5}\n")
+    p.write_text("place_recognition: {ds: 4}\nsession: {tracking: {gate_m: 7.5}}\n")
     cfg = load_session_config(p, {"odometry": {"source": "gps"}}, {"training": {"epochs": 3}}, "x")
-    assert cfg.slam.place_recognition.ds == 4 and cfg.session.gate_m == 7.5
+    assert cfg.slam.place_recognition.ds == 4 and cfg.session.tracking.gate_m == 7.5
     assert cfg.slam.odometry.source == "gps" and cfg.slam.training.epochs == 3 and cfg.session.preset == "x"
     assert "gate_m: 7.5" in cfg.to_yaml()
     p.write_text("session: {no_such_key: 1}\n")

@@ -60,7 +60,7 @@ def test_every_declared_field_reruns_exactly_its_dependents(cfg):
     base = stage_fingerprints(MAP_STAGES, cfg, INPUTS)
     leaves = _leaf_fields(cfg)
     # the fields issue 14 found missing from hand-listed fingerprints are declared now
-    for f in ("session.verified_sigma_m", "session.verified_sigma_deg", "slam.place_recognition.ds"):
+    for f in ("session.verification.sigma_m", "session.verification.sigma_deg", "slam.place_recognition.ds"):
         assert f in leaves
     for path in leaves:
         changed = _with(cfg, path, _changed(read_field(cfg, path)))
@@ -71,13 +71,13 @@ def test_every_declared_field_reruns_exactly_its_dependents(cfg):
 
 
 def test_known_dependencies(cfg):
-    assert dependents(MAP_STAGES, "session.verified_sigma_m") == {"graph", "training", "save"}
+    assert dependents(MAP_STAGES, "session.verification.sigma_m") == {"graph", "training", "save"}
     assert dependents(MAP_STAGES, "slam.place_recognition.ds") == {"loops", "graph", "training", "save"}
     assert dependents(MAP_STAGES, "slam.odometry.params") == {n.name for n in MAP_STAGES}
     # a session-only setting (a gate of the localization loop) touches no map stage
-    assert dependents(MAP_STAGES, "session.claim_sigma_m") == set()
+    assert dependents(MAP_STAGES, "session.tracking.claim_sigma_m") == set()
     base = stage_fingerprints(MAP_STAGES, cfg, INPUTS)
-    assert stage_fingerprints(MAP_STAGES, _with(cfg, "session.claim_sigma_m", 3.0), INPUTS) == base
+    assert stage_fingerprints(MAP_STAGES, _with(cfg, "session.tracking.claim_sigma_m", 3.0), INPUTS) == base
 
 
 def test_inputs_and_versions_chain_through(cfg):

@@ -1,0 +1,36 @@
+"""The products of a localization loop in one type: evaluation (``results``), outputs
+(``outputs``) and the viewer are pure functions of a ``LoopTrace`` and the map."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class LoopTrace:
+    """Per-frame products of the loop: (M,) arrays / lists, M the frames processed."""
+
+    timestamps: np.ndarray
+    online: np.ndarray  # (M, 4, 4) online map-frame pose, NaN while lost
+    claimed: np.ndarray  # (M,) bool: the system claimed to be localized
+    local: np.ndarray  # (M, 4, 4) odometry chain
+    records: list  # outputs.PlaceMatchRecord of every frame with a match
+    sigma: np.ndarray  # (M,) marginal position sigma of the online pose (inf while lost)
+    state: list  # (M,) (state, backend session) per frame
+    seconds: float
+    odometry_ok: np.ndarray  # (M,) bool: the source's own verdict on each step (frame 0: True)
+    fused: np.ndarray  # (M, 4, 4) smoothed map-frame poses after the last update (NaN: never anchored)
+    descriptors: np.ndarray  # (M, D) the query's descriptors, as the recognizer saw them
+    positions: np.ndarray | None  # (M, 2) position input of the recognizer (None: it uses none)
+    stats: dict[str, Any] = field(default_factory=dict)  # relocalizations, losses, accepted, ... events
+    stage_seconds: dict[str, Any] = field(default_factory=dict)  # the loop's StageClock
+
+    def odometry_steps(self) -> np.ndarray:
+        """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""
+        rel = np.empty_like(self.local)
+        rel[0] = np.eye(4)
+        rel[1:] = np.linalg.inv(self.local[:-1]) @ self.local[1:]
+        return rel
