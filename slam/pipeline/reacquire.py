@@ -1,19 +1,15 @@
 """How place matches become constraints in the localization session: ``MatchPolicy``.
 
 LOST: every match is a candidate; the session relocalizes when ``relocalization.consistency_window``
-recent candidates agree with one rigid motion of the odometry (``relocalize.consistent_anchor``),
-when ``consistency_window_verified`` of them agree with the anchor that a geometrically verified
-match implies (two independent cues), or when ``geometric_relocalization`` verified matches in a
-row imply the same anchor (geometry alone, where the sensor gives metric poses).
+recent candidates agree with one rigid motion of the odometry, when ``consistency_window_verified``
+of them agree with the anchor a geometrically verified match implies, or when
+``geometric_relocalization`` verified matches in a row imply one anchor (geometry alone).
 TRACKING: a match is gated against the prediction, verified every ``verification.every``-th time
 (and whenever an unverified match would add nothing), and added as a robust constraint; a frame
-without an accepted match is verified against the map place nearest to its estimate
-(``tracking.track_map_every``). Verified poses must be plausible for the same route driven again
-(``verification.max_offset_m`` / ``max_angle_deg``).
-
+without an accepted match is verified against the map place nearest to its estimate.
 The policy owns its evidence (candidates, contradictions, verified anchors, the last appearance
-constraint) and its counts; it acts on the session only through ``Track.anchor`` and
-``Track.add_constraint`` and returns a ``Decision`` per match.
+constraint) and counts, acts only through ``Track.anchor`` / ``Track.add_constraint``, and
+returns a ``Decision`` per match.
 """
 
 from __future__ import annotations
@@ -25,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from loop_closure.base import PlaceMatch
+from slam.errors import ConfigError
 from slam.geometry import rotation_angle
 from slam.pipeline.relocalize import consistent_anchor
 from slam.pipeline.settings import SessionParams
@@ -32,8 +29,7 @@ from slam.pipeline.track import State, Track
 
 log = logging.getLogger(__name__)
 
-# a verified anchor replaces the appearance fit's when the two agree within gate_m and this angle
-VERIFIED_REFINES_FIT_DEG = 20.0
+VERIFIED_REFINES_FIT_DEG = 20.0  # a verified anchor replaces an agreeing fit's (within gate_m and this)
 
 
 @dataclass
@@ -74,6 +70,9 @@ class MatchPolicy:
                  clock=None) -> None:
         from slam.pipeline.timing import StageClock
 
+        if s.tracking.appearance_constraint not in ("pose", "position", "none", "auto"):
+            raise ConfigError(f"session.tracking.appearance_constraint must be auto, pose, position or none, "
+                              f"got {s.tracking.appearance_constraint!r}")
         self.s, self.track, self.min_score = s, track, min_score
         self.verifier, self.ref_frame = verifier, ref_frame
         self.clock = clock if clock is not None else StageClock()
@@ -91,9 +90,8 @@ class MatchPolicy:
 
     def reset(self) -> None:
         """A new backend session (after a loss): the evidence of the old one is void."""
-        self.cands.clear()
-        self.contra.clear()
-        self.vanchors.clear()
+        for buf in (self.cands, self.contra, self.vanchors):
+            buf.clear()
         self.rejections = 0
 
     # ------------------------------------------------------------------ entry points
@@ -281,11 +279,6 @@ class MatchPolicy:
             T = np.eye(4)  # at the place, facing its way; loose in rotation, place_position_sigma_m in position
             info = np.diag([np.radians(tr.appearance_rot_sigma_deg) ** -2] * 3
                            + [self.track.backend.place_position_sigma_m**-2] * 3)
-        elif tr.appearance_constraint not in ("pose", "position", "none", "auto"):
-            from slam.errors import ConfigError
-
-            raise ConfigError(f"session.tracking.appearance_constraint must be auto, pose, position or none, "
-                              f"got {tr.appearance_constraint!r}")
         if not self.track.add_constraint(k, r, T, info, score):
             return False
         self.stats.accepted += 1
@@ -294,10 +287,9 @@ class MatchPolicy:
 
     def skip_appearance(self, k: int) -> bool:
         """Does an unverified match at frame k add no factor? Always with ``none``; with ``auto``
-        until the camera has moved appearance_spacing_m (the data's scale) since the last
-        appearance constraint: until then the matches share one error (the offset between the
-        views). Every frame for a car at 2.7 m / frame and for Nordland's 240 m frames, every ~35
-        for a handheld camera in a kitchen."""
+        until the camera has moved appearance_spacing_m (the data's scale) since the last one:
+        until then they share one error, the offset between the views (a car: every frame; a
+        handheld camera in a kitchen: every ~35)."""
         mode = self.s.tracking.appearance_constraint
         if mode != "auto":
             return mode == "none"

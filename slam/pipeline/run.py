@@ -101,6 +101,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     from slam.pipeline.adapters import place_image
     from slam.pipeline.localization import Localizer, SessionLoop
     from slam.pipeline.odometry import OnlineOdometry
+    from slam.pipeline.prefetch import Prefetch
     from slam.pipeline.verify import Verifier
 
     pos_abs, _ = _query_positions(cfg, query_ds)
@@ -114,14 +115,17 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
                     (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs)
     loop = SessionLoop(loc, odo, descriptor, place_image, frames)
-    with loop_threads(cfg.session.loop_threads):
+    with loop_threads(cfg.session.loop_threads), Prefetch(query_ds, frames, cfg.session.prefetch_frames) as ahead:
+        reader = iter(ahead)
         for k in range(frames):
-            with loop.clock("dataset read / render"):
-                frame = query_ds[k]
+            with loop.clock("dataset read / render"):  # waiting for the prefetch thread
+                frame = next(reader)
             out = loop.step(frame)
             if progress is not None:
                 progress("localize", k + 1, frames, out.state.value)
-    return loop.trace()
+    trace = loop.trace()
+    trace.overlapped_seconds = ahead.timing()
+    return trace
 
 
 def _session_scale(cfg: EffectiveConfig, smap) -> tuple[EffectiveConfig, dict[str, Any]]:
@@ -172,6 +176,8 @@ def _stage_seconds(mres, t_map: float, trace: LoopTrace, loc_seconds: float, t_e
                     "evaluate": round(t_eval, 3)},
         "map": mres.stage_seconds,
         "localize": {**per_frame, "gating and bookkeeping": {"seconds": round(other, 3)}},
+        # in the background beside the loop (its time overlaps the loop's)
+        "localize, prefetch thread": trace.overlapped_seconds,
     }
 
 

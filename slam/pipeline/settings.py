@@ -137,6 +137,8 @@ class SessionParams:
     # threads (BLAS, OpenMP, torch) in the per-frame loop; None: the libraries' defaults. Its work
     # is small matrix products where a second thread mostly spin-waits (docs/presets.md)
     loop_threads: int | None = 1
+    # query frames read (rendered) ahead in a background thread while the loop works (0: none)
+    prefetch_frames: int = 4
     max_frames: int | None = None  # use only the first N query frames (quick looks)
     dataset_options: dict[str, Any] = field(default_factory=dict)  # passed to both datasets' loaders
     preset: str | None = None  # the named preset applied under the config file (slam.pipeline.presets)

@@ -27,6 +27,7 @@ class LoopTrace:
     positions: np.ndarray | None  # (M, 2) position input of the recognizer (None: it uses none)
     stats: dict[str, Any] = field(default_factory=dict)  # relocalizations, losses, accepted, ... events
     stage_seconds: dict[str, Any] = field(default_factory=dict)  # the loop's StageClock
+    overlapped_seconds: dict[str, Any] = field(default_factory=dict)  # work beside the loop (prefetch thread)
 
     def odometry_steps(self) -> np.ndarray:
         """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""
