@@ -45,7 +45,8 @@ class Dataset(abc.ABC):
 
     name: sequence name (e.g. ``synthetic-night``); condition: ``day``, ``night``, ``summer`` ...
     rig: the calibration the frontend needs, or None for image-only sets.
-    gt: ground-truth trajectory (T_world_body for each frame index) or None.
+    gt: ground-truth trajectory of the left camera (T_world_leftcam, like ``Frame.gt_pose``) or None;
+      ``rig.T_body_left`` turns it into the body's (``slam.pipeline.adapters.per_frame_gt`` does).
     """
 
     name: str = ""

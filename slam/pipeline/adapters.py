@@ -138,8 +138,11 @@ def gps_by_frame(dataset, max_diff_s: float | None = None) -> dict[int, GpsFix]:
 
 
 def per_frame_gt(dataset, frames: int | None = None) -> np.ndarray | None:
-    """(N, 4, 4) ground truth of each of the first ``frames`` frames, NaN where the dataset's
-    ground truth does not cover a frame (by ``gt.frame_ids`` when given, else by timestamp)."""
+    """(N, 4, 4) ground truth T_world_body of each of the first ``frames`` frames (the frame the
+    sessions estimate), NaN where the dataset's ground truth does not cover a frame (by
+    ``gt.frame_ids`` when given, else by timestamp). The loaders give the left camera's pose: it is
+    turned into the body's with the rig's T_body_left (RobotCar's camera is rotated 120 deg from
+    its vehicle frame, EuRoC's from its IMU body; identity elsewhere)."""
     from slam.geometry import associate
 
     gt = dataset.gt
@@ -151,11 +154,15 @@ def per_frame_gt(dataset, frames: int | None = None) -> np.ndarray | None:
         ids = np.asarray(gt.frame_ids)
         ok = (ids >= 0) & (ids < n)
         out[ids[ok]] = gt.poses[ok]
-        return out
-    if len(gt) == len(dataset):
-        return gt.poses[:n].copy()
-    ts = np.asarray(dataset.timestamps[:n], dtype=np.float64)
-    dt = float(np.median(np.diff(ts))) if n > 1 else 0.05
-    a = associate(ts, gt.timestamps, max_diff=0.5 * dt)
-    out[a.a] = gt.poses[a.b]
+    elif len(gt) == len(dataset):
+        out = np.asarray(gt.poses[:n], dtype=np.float64).copy()
+    else:
+        ts = np.asarray(dataset.timestamps[:n], dtype=np.float64)
+        dt = float(np.median(np.diff(ts))) if n > 1 else 0.05
+        a = associate(ts, gt.timestamps, max_diff=0.5 * dt)
+        out[a.a] = gt.poses[a.b]
+    rig = getattr(dataset, "rig", None)
+    T_body_left = None if rig is None else getattr(rig, "T_body_left", None)
+    if T_body_left is not None and not np.allclose(T_body_left, np.eye(4)):
+        out = out @ np.linalg.inv(np.asarray(T_body_left, dtype=np.float64))
     return out

@@ -9,7 +9,9 @@ DeepSeqSLAM on it and localizes the night in that map with the dataset's VO
 (``--odometry dataset``: the stereo frontend loses track on 3 m frame steps, see the fixture).
 
 Measured (2 shared cores; the bounds leave ~1.8x margin, see each assertion):
-fused ATE 2.78 m in the map frame (no alignment) vs 2.72 m for the se3-aligned odometry chain;
+fused ATE 2.76 m in the map frame (no alignment) vs 2.72 m for the se3-aligned odometry chain;
+reloc recall 0.839 / precision 1.000 (against the body-frame ground truth: the loader's camera
+poses turned with the rig's T_body_left, a 120 deg axis permutation for RobotCar);
 relocalized at frame 22, 115 of 137 frames claimed, 84 % of all frames claimed within the 8.5 m
 place tolerance, claimed errors at most 5.9 m. A false relocalization (e.g. imprinted DeepSeqSLAM
 or SeqSLAM, which lock onto the wrong place while the car pulls away from rest) gives 49-128 m;
@@ -108,10 +110,6 @@ def test_claimed_frames_are_within_the_place_tolerance(session):
     assert np.nanmax(err[claimed]) <= tol
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "slam.pipeline evaluates body-frame estimates against the loader's T_world_leftcam ground truth: "
-    "for RobotCar T_body_left is the SDK's G_camera_image (a 120 deg axis permutation), so every "
-    "rotation error reads ~120 deg and reloc_recall is 0"))
 def test_reloc_recall_of_metrics(session):
     _, m, *_ = session
     assert m["reloc_recall"] >= 0.6 and m["reloc_precision"] >= 0.9, m

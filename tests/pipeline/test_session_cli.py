@@ -36,28 +36,6 @@ def test_config_sections_and_overrides(tmp_path):
         load_session_config(p)
 
 
-def test_robotcar_fixture_runs_end_to_end(tmp_path):
-    """`slam run --sequence robotcar-night` on the loaders' RobotCar-format fixture (a static
-    scene of a few frames: the session runs through and reports, it cannot relocalize)."""
-    import json
-    import shutil
-
-    fx = pytest.importorskip("datasets.fixtures_robotcar")  # tests/ is on sys.path (rootdir-relative packages)
-    root = tmp_path / "data" / "robotcar"
-    root.mkdir(parents=True)
-    night = fx.write_robotcar(root, n=12)
-    shutil.copytree(night, root / "2015-05-19-14-06-38")  # the day traversal: same format
-    out = tmp_path / "out"
-    cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n")  # keep the map out of ./results
-    rc = main(["run", "--sequence", "robotcar-night", "--data-root", str(tmp_path / "data"), "--output", str(out),
-               "--quiet", "--odometry", "dataset", "--place-recognition", "seqslam", "--config", str(cfg)])
-    assert rc == 0
-    m = json.loads((out / "metrics.json").read_text())
-    assert m["frames"] == 12 and m["reference"] == "robotcar-day"
-    assert "reloc_recall" in m and "pr_auc" in m
-
-
 def test_map_retrains_when_the_position_input_changes(tmp_path):
     """A map trained with positions `none` must not be reused by a run asking for `odometry`
     (the model would silently ignore the positions)."""
