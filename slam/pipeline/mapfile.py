@@ -25,10 +25,15 @@ META = "session_map.json"
 STORE = "map"
 
 
-def gt_alignment(poses: np.ndarray, ds: Dataset) -> np.ndarray | None:
-    """T_gt_map (4, 4): the rigid motion from the map frame to the reference's ground-truth frame
-    (Umeyama over the keyframe positions). Used ONLY to express ground truth in the map frame for
-    evaluation; the sessions never see it."""
+def gt_alignment(poses: np.ndarray, ds: Dataset, depth_m: float | None = None) -> np.ndarray | None:
+    """T_gt_map (4, 4): the rigid motion from the map frame to the reference's ground-truth frame.
+    Used ONLY to express ground truth in the map frame for evaluation; the sessions never see it.
+
+    Umeyama over view points: each keyframe's camera centre and the points ``depth_m`` (the
+    measured scene depth) along its three axes, so the orientations count as much as the scene
+    they look at: along a car's kilometres of road the positions decide, along a handheld camera's
+    metre in a kitchen the orientations do (positions alone left the 7-Scenes map 8 deg off).
+    Without a depth: the keyframe positions alone (a path under 1 m long gives None)."""
     from evo.core.geometry import umeyama_alignment
 
     from slam.pipeline.adapters import per_frame_gt
@@ -36,11 +41,18 @@ def gt_alignment(poses: np.ndarray, ds: Dataset) -> np.ndarray | None:
     gt = per_frame_gt(ds, len(poses))
     if gt is None:
         return None
-    ok = np.isfinite(gt[:, :3, 3]).all(axis=1)
+    ok = np.isfinite(gt[:, :3, 3]).all(axis=1) & np.isfinite(poses[:, :3, 3]).all(axis=1)
     if ok.sum() < 3:
         return None
-    x, y = poses[ok, :3, 3].T, gt[ok, :3, 3].T
-    if np.linalg.norm(np.ptp(x, axis=1)) < 1.0:
+
+    def view_points(P: np.ndarray) -> np.ndarray:  # (3, 4n): centres, then centres + d x each axis
+        c = P[:, :3, 3]
+        if not depth_m:
+            return c.T
+        return np.concatenate([c] + [c + depth_m * P[:, :3, i] for i in range(3)]).T
+
+    x, y = view_points(poses[ok]), view_points(gt[ok])
+    if not depth_m and np.linalg.norm(np.ptp(x, axis=1)) < 1.0:
         return None
     R, t, _ = umeyama_alignment(x, y, False)
     T = np.eye(4)
@@ -87,8 +99,11 @@ def save_session_map(map_dir: Path, ds: Dataset, reference: str, data_root: Path
     from backend.map_store import MapData, PlaceModelRef, save_map
     from backend.point_cloud import build_point_cloud
 
+    from slam.pipeline.scale import load_scale
+
     thumbs = np.load(map_dir / "thumbnails.npy")
-    T_gt_map = gt_alignment(poses, ds)
+    scale = load_scale(map_dir)
+    T_gt_map = gt_alignment(poses, ds, scale.scene_depth_m if scale is not None and scale.measured_depth else None)
     cloud = None
     cp = map_dir / "cloud_points.npy"
     if cp.exists():

@@ -58,7 +58,7 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # place_recognition.positions decides the network's position input: a map trained without it
     # must not be reused silently by a run that asks for it
     StageSpec("training", 1, ("slam.place_recognition", "slam.training", "session.mapping.augment_copies"), ("frames", "graph")),
-    StageSpec("save", 1, (), ("frames", "loops", "graph", "training")),
+    StageSpec("save", 2, (), ("frames", "scale", "loops", "graph", "training")),  # v2: T_gt_map over view points
 )
 
 
