@@ -24,7 +24,7 @@ from slam.errors import EvaluationError
 from slam.geometry import inverse, rotation_angle
 
 DEFAULT_RADIUS = (5.0, 10.0)
-OTHER_RADII: tuple[tuple[float, float], ...] = ((1.0, 5.0), (2.0, 5.0), (10.0, 20.0))
+OTHER_RADII: tuple[tuple[float, float], ...] = ((0.3, 15.0), (1.0, 5.0), (2.0, 5.0), (10.0, 20.0))  # 0.3 m / 15 deg: indoors
 
 
 @dataclass(frozen=True)

@@ -146,6 +146,7 @@ class Localizer:
             pose = t.predicted(k) if t.state is State.tracking else None
             sigma, sigma_deg = self._marginal_sigmas(k) if pose is not None else (float("inf"), float("inf"))
         t.last_sigma = sigma if np.isfinite(sigma) else t.last_sigma
+        t.last_sigma_deg = sigma_deg if np.isfinite(sigma_deg) else t.last_sigma_deg
         claimed = sigma <= self.s.tracking.claim_sigma_m and sigma_deg <= self.s.tracking.claim_sigma_deg
         return FrameOutcome(k, t.state, t.session, match, record, pose, claimed, sigma, sigma_deg)
 

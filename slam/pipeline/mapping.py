@@ -49,7 +49,7 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # (3-4, a fresh source per chunk, broke the Nordland session, see framepass.run_frame_pass)
     StageSpec("frames", 5, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
-    StageSpec("scale", 2, (), ("frames",)),  # 2: + the constant-velocity gap errors
+    StageSpec("scale", 3, (), ("frames",)),  # 2: + the constant-velocity gap errors; 3: + turn_deg
     StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     StageSpec("graph", 2, (  # 2: failed steps never surer than the first guess"slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",

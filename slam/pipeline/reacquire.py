@@ -23,7 +23,7 @@ import numpy as np
 from loop_closure.base import PlaceMatch
 from slam.errors import ConfigError
 from slam.geometry import rotation_angle
-from slam.pipeline.relocalize import consistent_anchor
+from slam.pipeline.relocalize import consistent_anchor, geometric_anchor
 from slam.pipeline.settings import SessionParams
 from slam.pipeline.track import State, Track
 
@@ -34,8 +34,8 @@ VERIFIED_REFINES_FIT_DEG = 20.0  # a verified anchor replaces an agreeing fit's 
 
 @dataclass
 class _Candidate:
-    k: int
-    ref: int
+    k: int  # query frame
+    ref: int  # matched place
     score: float
 
 
@@ -103,8 +103,8 @@ class MatchPolicy:
         return self._track_match(k, m, frame)
 
     def on_unmatched(self, k: int, frame) -> Decision | None:
-        """Tracking, no accepted match at frame k: verify against the map place nearest to the
-        prediction (every ``track_map_every`` frames); a verified, plausible pose is a constraint."""
+        """Tracking, no accepted match at frame k: a verified, plausible pose on the map place
+        nearest to the prediction (every ``track_map_every`` frames) is a constraint."""
         every = self.s.tracking.track_map_every
         if self.track.state is not State.tracking or every <= 0:
             return None
@@ -170,22 +170,6 @@ class MatchPolicy:
                 best = (T, len(sup))
         return best
 
-    def _geometric_anchor(self, k: int) -> np.ndarray | None:
-        """T_map_chain of the newest verified match when the last ``geometric_relocalization``
-        verified matches (within twice as many frames) all imply the same anchor."""
-        r = self.s.relocalization
-        G = r.geometric_relocalization
-        recent = [(j, T) for j, T in self.vanchors if k - j < 2 * G]
-        if G <= 0 or len(recent) < G:
-            return None
-        recent = recent[-G:]
-        T_new = recent[-1][1]
-        for _, T in recent[:-1]:
-            D = np.linalg.inv(T_new) @ T
-            if np.linalg.norm(D[:3, 3]) > r.consistency_m or np.degrees(rotation_angle(D)) > r.geometric_agreement_deg:
-                return None
-        return T_new
-
     def _try_relocalize(self, k: int, m: PlaceMatch, frame) -> Decision:
         t, r = self.track, self.s.relocalization
         self.cands.append(_Candidate(k, m.ref_idx, m.score))
@@ -202,15 +186,14 @@ class MatchPolicy:
                 D = np.linalg.inv(T_anchor) @ T_v
                 if np.linalg.norm(D[:3, 3]) < self.s.tracking.gate_m and np.degrees(rotation_angle(D)) < VERIFIED_REFINES_FIT_DEG:
                     T_anchor = T_v  # the verified pose is finer than the fit of place positions
-        elif (T_geo := self._geometric_anchor(k)) is not None:
+        elif (T_geo := geometric_anchor(list(self.vanchors), k, G, r.consistency_m, r.geometric_agreement_deg)) is not None:
             T_anchor, how = T_geo, f"{G} verified matches with agreeing anchors"
         else:
             best = self._verified_anchor() if Wv > 0 else None
             if best is None:
                 return Decision(reason="lost: waiting for consistent matches")
             T_anchor, how = best[0], f"a verified match and {best[1]} agreeing matches"
-        # a weak prior on the anchor at the fit: position-only matches along a straight road leave
-        # the roll about it unobservable; this keeps the system well posed without pinning it
+        # a weak prior at the fit: a straight road leaves the roll about it unobservable
         weak = np.diag([r.anchor_prior_rot_sigma_rad**-2] * 3 + [r.anchor_prior_trans_sigma_m**-2] * 3)
         t.anchor(T_anchor, weak)
         self.stats.relocalizations += 1
@@ -230,11 +213,12 @@ class MatchPolicy:
         gate = max(tr.gate_m, tr.gate_sigmas * self.track.last_sigma)
         if d > gate:
             return self._contradicted(k, m, f"gated: {d:.1f} m from the estimate")
-        # verify where it decides something: on the cadence, and (auto) whenever an unverified
-        # match would add nothing; none: every match (geometry is all there is)
+        # verify on the cadence, and whenever an unverified match would add nothing (none: always)
         every = 1 if tr.appearance_constraint == "none" else max(1, self.s.verification.every)
         due = self.stats.accepted % every == 0 or self.skip_appearance(k)
         verified = self._verify(frame, m.ref_idx) if due else None
+        if verified is not None and not self._agrees(k, m.ref_idx, verified):
+            verified = None  # a verified pose the estimate cannot be at: the geometry is wrong, not the place
         if not self._add_constraint(k, m.ref_idx, verified, m.score):
             return self._contradicted(k, m, "rejected by the chi2 gate")
         self.contra.clear()
@@ -242,8 +226,7 @@ class MatchPolicy:
         return Decision(True, verified is not None, "verified" if verified is not None else "gated in")
 
     def _contradicted(self, k: int, m: PlaceMatch, reason: str) -> Decision:
-        """A tracking match the estimate rejects: counted, and kept as evidence that the estimate
-        may be the wrong one (enough self-consistent rejections in a row lose the track)."""
+        """A match the estimate rejects: evidence that the estimate may be wrong (loss evidence)."""
         self.stats.rejected += 1
         self.contra.append(_Candidate(k, m.ref_idx, m.score))
         if self._consistent(self.contra) is not None:
@@ -266,6 +249,17 @@ class MatchPolicy:
         if np.linalg.norm(T[:3, 3]) > v.max_offset_m or np.degrees(rotation_angle(T)) > v.max_angle_deg:
             return None
         return T
+
+    def _agrees(self, k: int, r: int, T_q_r: np.ndarray) -> bool:
+        """Is the pose a verified recognizer match implies within gate_sigmas of the prediction (the
+        place gate in position; the verified and predicted heading sigmas combined in rotation)?
+        A wrong place can verify; a map place chosen by the prediction itself (on_unmatched) is not
+        held to it: there the verification is what corrects a prediction gone wrong in a gap."""
+        t, tr, v = self.track, self.s.tracking, self.s.verification
+        T = np.linalg.inv(t.predicted(k)) @ t.map_poses[r] @ np.linalg.inv(T_q_r)
+        gate_deg = tr.gate_sigmas * float(np.hypot(v.sigma_deg, t.last_sigma_deg))
+        return bool(np.linalg.norm(T[:3, 3]) <= max(tr.gate_m, tr.gate_sigmas * t.last_sigma)
+                    and np.degrees(rotation_angle(T)) <= gate_deg)
 
     def _add_constraint(self, k: int, r: int, T_q_r: np.ndarray | None, score: float) -> bool:
         """Into the graph; False when the backend's chi2 gate rejects it."""

@@ -85,3 +85,19 @@ def consistent_anchor(local_poses: np.ndarray, ref_poses: np.ndarray, axes: tupl
             return fit if (window == 1 or fit.span_m >= min_span_m) else None
         keep.pop(int(np.argmax(fit.residuals_m)))
     return None
+
+
+def geometric_anchor(anchors: list[tuple[int, np.ndarray]], k: int, n: int, trans_m: float,
+                     rot_deg: float) -> np.ndarray | None:
+    """The newest of the (frame, T_map_session) ``anchors`` of verified matches when the last ``n``
+    of them (within 2n frames of frame k) all imply the same anchor (within trans_m / rot_deg)."""
+    recent = [(j, T) for j, T in anchors if k - j < 2 * n]
+    if n <= 0 or len(recent) < n:
+        return None
+    T_new = recent[-1][1]
+    for _, T in recent[-n:-1]:
+        D = np.linalg.inv(T_new) @ T
+        angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        if np.linalg.norm(D[:3, 3]) > trans_m or angle > rot_deg:
+            return None
+    return T_new

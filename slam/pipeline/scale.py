@@ -58,6 +58,10 @@ FACTORS: dict[str, float] = {
 # are 240 m apart and independent, and reloc recall at 5 m fell from 0.487 to 0.457.
 NEEDS_MEASURED_DEPTH = frozenset({"session.tracking.appearance_spacing_m"})
 NO_DEPTH = "place spacing (no depth sensor)"
+# A verified pose turned further from its reference view than the platform turns over the offset
+# gate's travel (SceneScale.turn_deg) is implausible; without a measured chain: a car's 15 deg.
+ANGLE_KEY = "session.verification.max_angle_deg"
+FALLBACK_MAX_ANGLE_DEG = 15.0
 # A failed odometry step is the source's constant-velocity guess. How wrong a run of such guesses
 # gets is a fact of the vehicle's motion: measured on the reference by replaying the guess over
 # every stretch of GAP_STEPS good steps (the trackers guess for at most 10 frames), the
@@ -78,6 +82,9 @@ class SceneScale:
     # (GAP_STEPS,) accumulated error of n = 1..GAP_STEPS constant-velocity guesses (rad, m)
     gap_rot_rad: tuple[float, ...] = ()
     gap_trans_m: tuple[float, ...] = ()
+    # GAP_QUANTILE-th percentile of the heading change over a travel of the verification offset
+    # gate (deg): how differently this platform can face at two views that close (turn_over_travel)
+    turn_deg: float | None = None
 
     @property
     def measured_depth(self) -> bool:
@@ -131,6 +138,26 @@ def constant_velocity_errors(poses: np.ndarray, ok: np.ndarray | None = None, st
     return tuple(np.maximum.accumulate(out_r).round(6).tolist()), tuple(np.maximum.accumulate(out_t).round(6).tolist())
 
 
+def turn_over_travel(poses: np.ndarray, travel_m: float, q: float = GAP_QUANTILE) -> float | None:
+    """The q-th percentile [deg] of the rotation between each pose of the (N, 4, 4) chain and the
+    first later one at least ``travel_m`` further along it (None: the chain never travels that far).
+    A car turns ~20 deg in 5 m at the 95th percentile; a handheld camera 40-70 deg in a metre."""
+    from scipy.spatial.transform import Rotation
+
+    P = np.asarray(poses, np.float64)
+    ok = np.isfinite(P.reshape(len(P), -1)).all(axis=1)
+    P = P[ok]
+    if len(P) < 2 or not travel_m > 0:
+        return None
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))])
+    j = np.searchsorted(s, s + travel_m)
+    i = np.nonzero(j < len(P))[0]
+    if not len(i):
+        return None
+    R = np.einsum("nji,njk->nik", P[i, :3, :3], P[j[i], :3, :3])  # R_i^T R_j
+    return float(np.degrees(np.percentile(Rotation.from_matrix(R).magnitude(), q)))
+
+
 def _frame_depth(frame, rig) -> tuple[float | None, str]:
     """Median valid depth of one frame and where it came from (None: this frame has no depth)."""
     depth = frame.images.get("depth")
@@ -171,10 +198,13 @@ def measure_scale(dataset, chain_poses: np.ndarray, ok: np.ndarray | None = None
             depths.append(z)
             source = src
     if depths:
-        return SceneScale(float(np.median(depths)), spacing, source, gap_r, gap_t)
-    if not np.isfinite(spacing):
+        depth = float(np.median(depths))
+    elif not np.isfinite(spacing):
         raise ValueError("the reference neither measures depth nor moves: no scale to derive the gates from")
-    return SceneScale(DEPTH_PER_SPACING * spacing, spacing, NO_DEPTH, gap_r, gap_t)
+    else:
+        depth, source = DEPTH_PER_SPACING * spacing, NO_DEPTH
+    turn = turn_over_travel(chain_poses, FACTORS["session.verification.max_offset_m"] * depth)
+    return SceneScale(depth, spacing, source, gap_r, gap_t, None if turn is None else round(turn, 3))
 
 
 def save_scale(map_dir: Path, scale: SceneScale) -> None:
@@ -192,8 +222,8 @@ def load_scale(map_dir: Path) -> SceneScale | None:
     except (ValueError, TypeError) as exc:
         log.warning("%s unreadable (%s): measuring the scale again", path, exc)
         return None
-    if "gap_rot_rad" not in raw:
-        return None  # written before the gap errors were measured
+    if "gap_rot_rad" not in raw or "turn_deg" not in raw:
+        return None  # written before the gap errors / the turn were measured
     return sc
 
 
@@ -206,7 +236,7 @@ def _setting(cfg: EffectiveConfig, key: str) -> Any:
 
 def unresolved(cfg: EffectiveConfig) -> list[str]:
     """The FACTORS settings still ``None`` in ``cfg`` (no scale applied yet)."""
-    return [k for k in FACTORS if _setting(cfg, k) is None]
+    return [k for k in (*FACTORS, ANGLE_KEY) if _setting(cfg, k) is None]
 
 
 def map_scale(map_dir: Path, dataset_fn, poses: np.ndarray, remeasure: bool = False,
@@ -227,11 +257,13 @@ def resolve_scale(cfg: EffectiveConfig, scale: SceneScale) -> tuple[EffectiveCon
     failed-step growth from its gap errors), and those values."""
     guessed = not scale.measured_depth
     derived = {k: 0.0 if guessed and k in NEEDS_MEASURED_DEPTH else round(FACTORS[k] * scale.scene_depth_m, 4)
-               for k in unresolved(cfg)}
+               for k in unresolved(cfg) if k in FACTORS}
     loss = cfg.session.loss
     if loss.fallback_gap_rot_rad is None and scale.gap_rot_rad:
         derived["session.loss.fallback_gap_rot_rad"] = [round(x, 6) for x in scale.gap_rot_rad]
     if loss.fallback_gap_trans_m is None and scale.gap_trans_m:
         derived["session.loss.fallback_gap_trans_m"] = [round(x, 6) for x in scale.gap_trans_m]
+    if cfg.session.verification.max_angle_deg is None:
+        derived[ANGLE_KEY] = scale.turn_deg if scale.turn_deg is not None else FALLBACK_MAX_ANGLE_DEG
     out = set_fields(cfg, derived)
     return out, derived

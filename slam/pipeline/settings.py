@@ -93,7 +93,7 @@ class VerificationParams:
     params: dict[str, Any] = field(default_factory=dict)
     # a verified pose farther than this from its reference view is implausible for the same route
     max_offset_m: float | None = None
-    max_angle_deg: float = 15.0
+    max_angle_deg: float | None = None  # None: how far the reference turns over max_offset_m (scale.turn_over_travel)
     sigma_m: float | None = None  # translation sigma of a verified relative-pose constraint
     sigma_deg: float = 3.0
 

@@ -54,6 +54,7 @@ class Track:
         self.state = State.lost
         self.session_origin = np.eye(4)
         self.last_sigma = 0.0  # the latest finite marginal position sigma (m)
+        self.last_sigma_deg = 0.0  # ... and heading sigma (deg)
 
     # ------------------------------------------------------------------ reading
     def in_session(self, k: int) -> bool:
@@ -72,7 +73,7 @@ class Track:
         self.session += 1
         self.graph.add_session_anchor(self.session)
         self.state = State.lost
-        self.last_sigma = 0.0
+        self.last_sigma = self.last_sigma_deg = 0.0
 
     def add_first(self) -> None:
         self.local.append(np.eye(4))

@@ -223,3 +223,27 @@ def test_a_query_that_jumps_is_lost_and_relocalizes_again():
     assert again - JUMP <= 30  # measured: 17 (verified matches agree 3 frames after the loss)
     assert states[again][1] != states[JUMP - 1][1]  # a new session of the backend, joined to the map
     assert sum(1 for k in claimed if k >= again) >= 0.9 * (n - again)
+
+
+def test_a_verified_pose_the_estimate_cannot_be_at_is_not_a_verified_constraint():
+    """Tracking, a recognizer match whose verified pose disagrees with the prediction by more than
+    gate_sigmas x (verified + predicted heading sigma) keeps no verification; an agreeing one does."""
+    from slam.pipeline.reacquire import MatchPolicy
+    from slam.pipeline.track import Track
+
+    cfg = load_session_config(None, {"session": nested({"gate_m": 5.0, "consistency_m": 2.0})})
+    ref = route(20, 3.0)
+    t = Track(cfg, ref, (0, 1))
+    t.new_session()
+    t.add_first()
+    for k in range(1, 5):
+        t.add_odometry(k, inverse(ref[k - 1]) @ ref[k], np.diag([1e4] * 3 + [1e2] * 3))
+    t.anchor(np.eye(4), np.diag([1e2] * 6))
+    t.graph.update()
+    p = MatchPolicy(cfg.session, t, 0.0)
+    same = inverse(ref[4]) @ ref[5]  # T_q_r of the query at its predicted pose, matched to place 5
+    assert p._agrees(4, 5, same)
+    turned = same @ from_rotvec([0, 0, np.radians(30)], [0, 0, 0])  # a 30 deg wrong PnP solution
+    assert not p._agrees(4, 5, turned)
+    far = same @ from_rotvec([0, 0, 0], [20.0, 0, 0])  # 20 m off: beyond the place gate
+    assert not p._agrees(4, 5, far)

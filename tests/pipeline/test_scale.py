@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slam.pipeline.scale import FACTORS, SceneScale, measure_scale, place_spacing, resolve_scale, unresolved
+from slam.pipeline.scale import (ANGLE_KEY, FALLBACK_MAX_ANGLE_DEG, FACTORS, SceneScale, measure_scale, place_spacing,
+                                 resolve_scale, turn_over_travel, unresolved)
 from slam.pipeline.settings import load_session_config
 
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
@@ -13,9 +14,9 @@ DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 def test_same_config_different_scales_give_different_gates():
     cfg = load_session_config(None)
-    assert set(unresolved(cfg)) == set(FACTORS)
-    street, d1 = resolve_scale(cfg, SceneScale(8.23, 2.76, "depth image"))
-    kitchen, d2 = resolve_scale(cfg, SceneScale(1.85, 0.013, "depth image"))
+    assert set(unresolved(cfg)) == {*FACTORS, ANGLE_KEY}
+    street, d1 = resolve_scale(cfg, SceneScale(8.23, 2.76, "depth image", turn_deg=25.3))
+    kitchen, d2 = resolve_scale(cfg, SceneScale(1.85, 0.013, "depth image", turn_deg=41.9))
     assert not unresolved(street) and not unresolved(kitchen)
     # the town keeps the settings it was tuned at (2 m, 6 m, 4 m, 5 m), to rounding
     assert abs(street.session.relocalization.consistency_m - 2.0) < 0.1 and abs(street.session.tracking.gate_m - 6.0) < 0.2
@@ -23,6 +24,23 @@ def test_same_config_different_scales_give_different_gates():
     for key in FACTORS:
         assert d1[key] / d2[key] == pytest.approx(8.23 / 1.85, rel=1e-3), key
     assert kitchen.session.evaluation.place_tolerance_m < 1.2 and kitchen.slam.backend.place_position_sigma_m < 1.2
+    # how differently two views that close may face: what the platform turns over that travel
+    assert (street.session.verification.max_angle_deg, kitchen.session.verification.max_angle_deg) == (25.3, 41.9)
+    assert resolve_scale(cfg, SceneScale(8.23, 2.76, "depth image"))[0].session.verification.max_angle_deg == FALLBACK_MAX_ANGLE_DEG
+
+
+def test_turn_over_travel_of_a_circle_and_a_line():
+    """A circle of radius 10 m turns 1 rad per 10 m travelled; a straight line does not turn."""
+    a = np.linspace(0, 2 * np.pi, 721)
+    circle = np.repeat(np.eye(4)[None], len(a), axis=0)
+    circle[:, 0, 3], circle[:, 1, 3] = 10 * np.cos(a), 10 * np.sin(a)
+    circle[:, 0, 0] = circle[:, 1, 1] = np.cos(a)
+    circle[:, 0, 1], circle[:, 1, 0] = -np.sin(a), np.sin(a)
+    assert turn_over_travel(circle, 5.0) == pytest.approx(np.degrees(0.5), abs=0.6)  # to one 0.5 deg step
+    line = np.repeat(np.eye(4)[None], 50, axis=0)
+    line[:, 0, 3] = np.arange(50)
+    assert turn_over_travel(line, 5.0) == pytest.approx(0.0, abs=1e-9)
+    assert turn_over_travel(line, 100.0) is None  # never travels that far
 
 
 def test_without_measured_depth_no_match_is_skipped():
@@ -68,7 +86,8 @@ def test_reloc_radii_follow_the_tolerance_and_keep_the_fixed_ones():
     assert main == (1.12, 10.0)
     assert (0.224, 5.0) in others and (2.24, 20.0) in others
     assert {(5.0, 10.0), (1.0, 5.0), (2.0, 5.0), (10.0, 20.0)} <= set(others)
-    assert reloc_radii(5.0) == ((5.0, 10.0), ((1.0, 5.0), (2.0, 5.0), (10.0, 20.0)))
+    main5, others5 = reloc_radii(5.0)
+    assert main5 == (5.0, 10.0) and sorted(others5) == [(0.3, 15.0), (1.0, 5.0), (2.0, 5.0), (10.0, 20.0)]
 
 
 def _planar_route(yaw_rates: np.ndarray, step: float = 1.0) -> np.ndarray:
