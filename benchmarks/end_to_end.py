@@ -10,7 +10,9 @@ runs one warm row per (condition, odometry source) on the day map (each source's
 once, on its first row, and kept beside the others); targets there: reloc recall >= 0.9 at
 precision >= 0.99 (mono 0.7 at 0.95) and fused ATE <= 0.5 x odometry-only.
 
-Default mode (no ``--grid``), targets (the
+Default mode (no ``--grid``): cold, warm, and warm again without the prefetch thread
+(``session.prefetch_frames: 0``, the baseline of the overlap, measured in the same run), then
+their ratios. Targets (the
 embedded default, 2 CPU cores): cold run within 180 s; fused ATE <= 0.5 x odometry-only ATE;
 relocalization recall >= 0.9 at precision >= 0.99 (a goal, reported, not asserted).
 """
@@ -36,7 +38,7 @@ SOURCES = ("stereo", "mono", "rgbd", "kiss-icp", "gps")
 
 
 def run(query: str, ref: str | None, method: str | None, frames: int | None, root: Path, label: str,
-        odometry: str | None = None, seed: int | None = None) -> dict:
+        odometry: str | None = None, seed: int | None = None, session: dict | None = None) -> dict:
     from slam.pipeline import load_session_config, run_session
     from slam.pipeline.presets import preset_for
 
@@ -45,8 +47,9 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
     if method:
         over["place_recognition"] = {"method": method}
     opts = {k: v for k, v in (("frames", frames), ("seed", seed)) if v is not None}
+    over["session"] = dict(session or {})
     if opts:  # seed: another town (same route rules, other streets), for numbers nothing was tuned on
-        over["session"] = {"dataset_options": opts}
+        over["session"]["dataset_options"] = opts
     if odometry:
         over["odometry"] = {"source": odometry}
     cfg = load_session_config(None, over, preset, name)
@@ -54,6 +57,10 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
     res = run_session(query, ref, cfg, output=root / f"run-{label}")
     out = {"run": label, "query": query, "seed": seed, "odometry_source": odometry or cfg.slam.odometry.source, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
     out.update({k: res.metrics.get(k) for k in KEYS})
+    st = res.metrics.get("stage_seconds") or {}
+    out["session_seconds"] = st.get("session")
+    out["localize_ms_per_frame"] = {k: v.get("ms_per_call") for k, v in (st.get("localize") or {}).items() if "ms_per_call" in v}
+    out["prefetch_thread"] = st.get("localize, prefetch thread")
     a, b = out["ate_rmse_m"], out["ate_rmse_odometry_only_m"]
     out["fused_over_odometry"] = None if a is None or not b else round(a / b, 4)
     return out
@@ -84,8 +91,14 @@ def main() -> int:
                 for cond in args.conditions.split(","):
                     show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}", src, args.seed))
             return 0
-        for label in ("cold", "warm"):
-            show(run(args.query, args.map, args.method, args.frames, root, label, args.odometry, args.seed))
+        rows = {}
+        # the same warm session without the prefetch thread: the baseline of the overlap, same run
+        for label, sess in (("cold", None), ("warm", None), ("warm-no-prefetch", {"prefetch_frames": 0})):
+            rows[label] = run(args.query, args.map, args.method, args.frames, root, label, args.odometry, args.seed, sess)
+            show(rows[label])
+        show({"run": "ratios", "warm_over_cold_wall": round(rows["warm"]["wall_s"] / rows["cold"]["wall_s"], 3),
+              "prefetch_over_no_prefetch_localize": round(rows["warm"]["seconds"] / rows["warm-no-prefetch"]["seconds"], 3),
+              "prefetch_over_no_prefetch_wall": round(rows["warm"]["wall_s"] / rows["warm-no-prefetch"]["wall_s"], 3)})
     return 0
 
 
