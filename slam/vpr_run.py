@@ -261,7 +261,9 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     })
     if route is not None:
         metrics["route_filter"] = route
-    out = Path(opts.output) if opts.output else Path("results") / _slug(opts.query) / (
+    from slam.pipeline.outputs import safe_name  # the one folder-name rule of sessions, maps and runs
+
+    out = Path(opts.output) if opts.output else Path("results") / safe_name(opts.query) / (
         f"vpr-{opts.method}-ds{ds}-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "metrics.json", metrics)
@@ -303,8 +305,3 @@ def matches_csv(top, correct: np.ndarray | None, top_k: int) -> str:
             w.writerow([i, r + 1, int(top.idx[i, r]), f"{float(top.scores[i, r]):.6g}", conf, ok])
     return buf.getvalue()
 
-
-def _slug(s: str) -> str:
-    import re
-
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", s).strip("_") or "sequence"

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from backend.types import NodeKey, PlaceConstraint, RobustKernel
+from frontend.base import information_from_sigmas
 from slam.datasets.base import Dataset
 from slam.datasets.registry import data_root as resolve_root, open_sequence
 from slam.errors import MapError
@@ -325,7 +326,7 @@ class MapBuilder:
 
 def _verified_info(cfg: EffectiveConfig) -> np.ndarray:
     s = cfg.session
-    return np.diag([np.radians(s.verification.sigma_deg) ** -2] * 3 + [s.verification.sigma_m**-2] * 3)
+    return information_from_sigmas(np.radians(s.verification.sigma_deg), s.verification.sigma_m)
 
 
 def build_map(reference: str, cfg: EffectiveConfig, map_dir: Path | None = None, data_root: Path | None = None,

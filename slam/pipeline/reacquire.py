@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from frontend.base import information_from_sigmas
 from loop_closure.base import PlaceMatch
 from slam.errors import ConfigError
 from slam.geometry import rotation_angle
@@ -194,7 +195,7 @@ class MatchPolicy:
                 return Decision(reason="lost: waiting for consistent matches")
             T_anchor, how = best[0], f"a verified match and {best[1]} agreeing matches"
         # a weak prior at the fit: a straight road leaves the roll about it unobservable
-        weak = np.diag([r.anchor_prior_rot_sigma_rad**-2] * 3 + [r.anchor_prior_trans_sigma_m**-2] * 3)
+        weak = information_from_sigmas(r.anchor_prior_rot_sigma_rad, r.anchor_prior_trans_sigma_m)
         t.anchor(T_anchor, weak)
         self.stats.relocalizations += 1
         self.stats.events.append(f"frame {k}: relocalized (session {t.session}, {how})")
@@ -264,15 +265,14 @@ class MatchPolicy:
     def _add_constraint(self, k: int, r: int, T_q_r: np.ndarray | None, score: float) -> bool:
         """Into the graph; False when the backend's chi2 gate rejects it."""
         tr, v = self.s.tracking, self.s.verification
-        info = np.diag([np.radians(v.sigma_deg) ** -2] * 3 + [v.sigma_m**-2] * 3)
+        info = information_from_sigmas(np.radians(v.sigma_deg), v.sigma_m)
         T = T_q_r
         if T is None and self.skip_appearance(k):
             return True  # an agreeing appearance match with no geometry: evidence for the state, not a factor
         if T is None and tr.appearance_constraint in ("pose", "auto"):
             self.last_appearance = k
             T = np.eye(4)  # at the place, facing its way; loose in rotation, place_position_sigma_m in position
-            info = np.diag([np.radians(tr.appearance_rot_sigma_deg) ** -2] * 3
-                           + [self.track.backend.place_position_sigma_m**-2] * 3)
+            info = information_from_sigmas(np.radians(tr.appearance_rot_sigma_deg), self.track.backend.place_position_sigma_m)
         if not self.track.add_constraint(k, r, T, info, score):
             return False
         self.stats.accepted += 1

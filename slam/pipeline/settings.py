@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from frontend.base import information_from_sigmas
 from slam.config import SlamConfig, apply_overrides, load_config, read_config_file, to_dict
 from slam.fileio import atomic_write_text
 
@@ -224,7 +225,7 @@ def fallback_information(s: SessionParams, n: int) -> np.ndarray:
     g = s.loss
     r = _gap_sigma(g.fallback_rot_sigma_rad, g.fallback_gap_rot_rad, FALLBACK_ROT_SIGMA_RAD, n)
     t = _gap_sigma(g.fallback_trans_sigma_m, g.fallback_gap_trans_m, FALLBACK_TRANS_SIGMA_M, n)
-    return np.diag([r**-2] * 3 + [t**-2] * 3)
+    return information_from_sigmas(r, t)
 
 
 def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
