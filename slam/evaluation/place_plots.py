@@ -30,11 +30,15 @@ def plot_pr_curve(path: Path | str, curve: PRCurve, title: str = "") -> Path:
 
 
 def plot_score_matrix(path: Path | str, scores: np.ndarray | None, ref_idx: np.ndarray, correct: np.ndarray | None,
-                      gt_idx: np.ndarray, n_ref: int, title: str = "") -> Path:
-    """scores: (M, N) or None (too large: matches only); ref_idx, gt_idx: (M,); correct: (M,)
-    bool, or None without ground truth (the matches are drawn unjudged)."""
+                      gt_idx: np.ndarray, n_ref: int, title: str = "", query_idx: np.ndarray | None = None,
+                      labels: tuple[str, str] = ("correct top-1", "wrong top-1")) -> Path:
+    """scores: (M, N) or None (too large: matches only); gt_idx: (M,) true place of each query
+    (-1: none); ref_idx: the matches, of queries ``query_idx`` (default 0..M-1); correct: bool per
+    match, drawn as ``labels`` (good, bad), or None (the matches are drawn unjudged). A session
+    marks its accepted / rejected matches this way, ``slam vpr`` its correct / wrong top-1."""
     plt = _plt()
-    m = len(ref_idx)
+    ref_idx = np.asarray(ref_idx)
+    m = len(gt_idx) if scores is None else len(scores)
     fig, ax = plt.subplots(figsize=(6, 5.5), dpi=110)
     if scores is not None:
         # Recognizers mark impossible cells (a sequence running off the reference) with huge
@@ -44,16 +48,18 @@ def plot_score_matrix(path: Path | str, scores: np.ndarray | None, ref_idx: np.n
         im = ax.imshow(s.T, origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=hi,
                        extent=(-0.5, m - 0.5, -0.5, n_ref - 0.5), interpolation="nearest")
         fig.colorbar(im, ax=ax, fraction=0.046, label="score (higher = more alike)")
-    q = np.arange(m)
+    gt_idx = np.asarray(gt_idx)
     ok = gt_idx >= 0
     if ok.any():
-        ax.plot(q[ok], gt_idx[ok], "w-", lw=0.6, alpha=0.6, label="ground truth")
+        ax.plot(np.arange(len(gt_idx))[ok], gt_idx[ok], "w-", lw=0.6, alpha=0.6, label="ground truth")
+    q = np.arange(len(ref_idx)) if query_idx is None else np.asarray(query_idx)
     ms = max(1.0, 8.0 / np.sqrt(max(1, m / 100)))
     if correct is None:
         ax.plot(q, ref_idx, "o", ms=ms, mfc="none", mec="orange", mew=0.6, label="top-1 (no ground truth)")
     else:
-        ax.plot(q[correct], ref_idx[correct], "o", ms=ms, mfc="none", mec="lime", mew=0.6, label="correct top-1")
-        ax.plot(q[~correct], ref_idx[~correct], "x", ms=ms, color="red", mew=0.6, label="wrong top-1")
+        correct = np.asarray(correct, bool)
+        ax.plot(q[correct], ref_idx[correct], "o", ms=ms, mfc="none", mec="lime", mew=0.6, label=labels[0])
+        ax.plot(q[~correct], ref_idx[~correct], "x", ms=ms, color="red", mew=0.6, label=labels[1])
     ax.set_xlim(-0.5, m - 0.5)
     ax.set_ylim(-0.5, n_ref - 0.5)
     ax.set_xlabel("query frame")

@@ -135,7 +135,8 @@ def write_session(run_dir: Path, query: str, reference: str, smap, cfg, trace, e
     """Every output of ``slam run`` but metrics.json into ``run_dir`` (the session writes that
     last, once, with the time these took); returns name -> path."""
     from slam.evaluation.plots import plot_trajectory_top_down
-    from slam.pipeline.plots import plot_errors, plot_pr_curve, plot_score_matrix
+    from slam.evaluation.place_plots import plot_pr_curve, plot_score_matrix
+    from slam.pipeline.plots import plot_errors
     from slam.report import Figure, write_report
 
     files: dict[str, Path] = {}
@@ -167,11 +168,16 @@ def write_session(run_dir: Path, query: str, reference: str, smap, cfg, trace, e
                             "translation error over time")
             figs.append(Figure("Error over time (shaded: the system claims to be localized)", p))
         if ev.pr is not None:
-            p = plot_pr_curve(plots / "pr_curve.png", ev.pr.precision, ev.pr.recall, float(metrics.get("pr_auc") or 0.0),
-                              f"place matches ({metrics.get('place_recognition')}, ds={metrics.get('ds')})")
+            p = plot_pr_curve(plots / "pr_curve.png", ev.pr, f"place matches ({metrics.get('place_recognition')}, "
+                              f"ds={metrics.get('ds')}): AUC {float(metrics.get('pr_auc') or 0.0):.3f}")
             figs.append(Figure("Precision-recall of the place matches over their confidence", p))
         if ev.score_matrix is not None:
-            p = plot_score_matrix(plots / "score_matrix.png", ev.score_matrix, trace.records, ev.gt_ref_idx)
+            recs = trace.records
+            gt_idx = ev.gt_ref_idx if ev.gt_ref_idx is not None else np.full(len(ev.score_matrix), -1)
+            p = plot_score_matrix(plots / "score_matrix.png", ev.score_matrix, np.array([r.ref_idx for r in recs], int),
+                                  np.array([r.accepted for r in recs], bool), gt_idx, ev.score_matrix.shape[1],
+                                  "place-recognition scores", np.array([r.query_idx for r in recs], int),
+                                  ("accepted match", "rejected match"))
             figs.append(Figure("Score matrix (query x reference) with matches and ground truth", p))
         for f in figs:
             files[f"plots/{f.path.name}"] = f.path
