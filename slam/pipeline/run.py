@@ -26,7 +26,7 @@ from slam.pipeline.mapping import build_map, default_map_dir, open_dataset
 from slam.pipeline.outputs import make_run_dir
 from slam.pipeline.results import read_session_truth
 from slam.pipeline.settings import EffectiveConfig
-from slam.pipeline.viewer import ViewerOptions, record_session
+from slam.pipeline.viewer import SessionRecorder, ViewerOptions
 from slam.pipeline.stages import ProgressFn
 from slam.pipeline.trace import LoopTrace
 
@@ -96,8 +96,10 @@ def loop_threads(n: int | None):
             torch.set_num_threads(old)
 
 
-def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int) -> LoopTrace:
-    """The per-frame loop over the first ``frames`` query frames (``localization.SessionLoop``)."""
+def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int,
+             watch=None) -> LoopTrace:
+    """The per-frame loop over the first ``frames`` query frames (``localization.SessionLoop``);
+    ``watch(k, frame, outcome)`` is told each frame's outcome (the live viewer)."""
     from slam.pipeline.adapters import place_image
     from slam.pipeline.localization import Localizer, SessionLoop
     from slam.pipeline.odometry import OnlineOdometry
@@ -121,6 +123,9 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             with loop.clock("dataset read / render"):  # waiting for the prefetch thread
                 frame = next(reader)
             out = loop.step(frame)
+            if watch is not None:
+                with loop.clock("viewer"):
+                    watch(k, frame, out)
             if progress is not None:
                 progress("localize", k + 1, frames, out.state.value)
     trace = loop.trace()
@@ -223,8 +228,13 @@ class Session:
         from slam.pipeline.recognition import make_descriptor
 
         dc = self.cfg.slam.descriptor
+        self.recorder = None
+        if self.viewer is not None and self.viewer.enabled:  # the live rerun stream (slam.pipeline.viewer)
+            self.recorder = SessionRecorder(self.viewer, self.smap, self.query_ds.rig, self.frames,
+                                            f"{self.query} in {self.reference}")
         t0 = time.perf_counter()
-        trace = localize(self.query_ds, self.smap, self.cfg, make_descriptor(dc.name, dc.params), self.progress, self.frames)
+        trace = localize(self.query_ds, self.smap, self.cfg, make_descriptor(dc.name, dc.params), self.progress,
+                         self.frames, None if self.recorder is None else self.recorder.frame)
         self.seconds["localize"] = time.perf_counter() - t0
         return trace
 
@@ -265,10 +275,8 @@ class Session:
         cfg.save(run_dir / "config.yaml")
         t0 = time.perf_counter()
         files = write_session(run_dir, self.query, self.reference, self.smap, cfg, trace, ev, metrics)
-        if self.viewer is not None and self.viewer.enabled:  # the rerun recording (slam.pipeline.viewer)
-            rrd = record_session(self.viewer, self.query_ds, self.smap, trace, ev, f"{self.query} in {self.reference}")
-            if rrd is not None:
-                files["rerun"] = rrd
+        if self.recorder is not None and (rrd := self.recorder.close()) is not None:
+            files["rerun"] = rrd
         metrics["stage_seconds"]["session"]["write outputs"] = round(time.perf_counter() - t0, 3)
         metrics["total_seconds"] = round(time.perf_counter() - self.t_start, 3)
         files["metrics.json"] = atomic_write_json(run_dir / "metrics.json", metrics)  # last, once

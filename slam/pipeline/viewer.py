@@ -1,9 +1,11 @@
 """A session you can watch: the loop's products as a rerun recording (``slam run --rerun out.rrd``,
 ``--viewer``); needs the optional extra ``pip install -e ".[viewer]"`` (rerun-sdk).
 
-A pure function of what the session produced (trace, map, evaluation), written after the loop, so
-the loop itself stays free of viewer code; every frame is one step of the ``frame`` timeline
-(``time``: seconds since the first frame). Entities, all in the map frame under ``world``:
+Live: ``SessionRecorder.frame`` is called by the loop after each frame (``--viewer`` shows the
+session as it runs; the loop hands over what it decided, the viewer decides nothing); every frame
+is one step of the ``frame`` timeline (``time``: seconds since the first frame). Ground truth is
+only displayed (the loader's pose, in the map frame through the map's T_gt_map), never fed back.
+Entities, all in the map frame under ``world``:
 
   world/map/cloud                 Points3D, static (when the map has a point cloud)
   world/map/keyframes, .../path   Points3D / LineStrips3D, static
@@ -161,17 +163,6 @@ def _image(frame):
     return rr.Image(img).compress(jpeg_quality=JPEG_QUALITY)
 
 
-def _match_lines(trace, smap, ev) -> dict[int, tuple[object, np.ndarray | None]]:
-    """query frame -> (record, (2, 3) segment or None). The query end: the online pose, else the
-    final fused one, else the ground truth (a rejected match while lost has no online pose)."""
-    candidates = [trace.online] + [P for P in (ev.fused, ev.gt_map) if P is not None]
-    out = {}
-    for r in trace.records:
-        q = next((P[r.query_idx, :3, 3] for P in candidates if np.isfinite(P[r.query_idx, :3, 3]).all()), None)
-        out[int(r.query_idx)] = (r, None if q is None else np.stack([q, smap.poses[r.ref_idx, :3, 3]]))
-    return out
-
-
 def _open_stream(opts: ViewerOptions, name: str):
     import rerun as rr
 
@@ -185,72 +176,84 @@ def _open_stream(opts: ViewerOptions, name: str):
     return rec
 
 
-def record_session(opts: ViewerOptions, query_ds, smap, trace, ev, name: str = "slam run") -> Path | None:
-    """Record a finished session (``trace.LoopTrace`` ``trace``, ``mapfile.SessionMap`` ``smap``,
-    ``results.SessionEvaluation`` ``ev``); returns the .rrd written (None when only spawned).
-    Reloads each query frame for its image (the loop keeps none)."""
-    import rerun as rr
+class SessionRecorder:
+    """The rerun stream of one session: the map when opened, then one ``frame`` call per frame."""
 
-    opts = check_viewer(opts)
-    if not opts.enabled:
-        return None
-    if opts.rrd is not None:
-        Path(opts.rrd).parent.mkdir(parents=True, exist_ok=True)
-    rec = _open_stream(opts, name)
-    extent = _log_map(rec, smap)
-    rig = query_ds.rig
-    T_body_cam = np.eye(4) if rig is None else np.asarray(rig.T_body_left, dtype=np.float64)
-    est = trace.online[:, :3, 3]
-    gt = None if ev.gt_map is None else ev.gt_map[:, :3, 3]
-    matches = _match_lines(trace, smap, ev)
-    ts = np.asarray(trace.timestamps, dtype=np.float64)
-    for k in range(len(ts)):
+    def __init__(self, opts: ViewerOptions, smap, rig, frames: int, name: str = "slam run") -> None:
+        opts = check_viewer(opts)
+        self.opts, self.smap, self.rig = opts, smap, rig
+        if opts.rrd is not None:
+            Path(opts.rrd).parent.mkdir(parents=True, exist_ok=True)
+        self.rec = _open_stream(opts, name)
+        self.extent = _log_map(self.rec, smap)
+        self.T_body_cam = np.eye(4) if rig is None else np.asarray(rig.T_body_left, dtype=np.float64)
+        self.T_map_gt = None if smap.T_gt_map is None else np.linalg.inv(smap.T_gt_map)
+        self.est = np.full((frames, 3), np.nan)
+        self.gt = np.full((frames, 3), np.nan)
+        self.t0: float | None = None
+
+    def frame(self, k: int, frame, out) -> None:
+        """Frame k (``Frame``) and what the loop decided for it (``localization.FrameOutcome``)."""
+        import rerun as rr
+
+        rec, ts = self.rec, float(frame.timestamp)
+        self.t0 = ts if self.t0 is None else self.t0
         rec.set_time("frame", sequence=k)
-        rec.set_time("time", duration=float(ts[k] - ts[0]))
-        state, session = trace.state[k]
-        tracking = bool(np.isfinite(trace.online[k]).all())
+        rec.set_time("time", duration=ts - self.t0)
+        tracking = out.pose is not None and out.state.value == "tracking"
         # 1. the estimate and its camera
-        _log_growing(rec, "world/estimate/path", est, k, ESTIMATE_RGB)
         if tracking:
-            T = trace.online[k] @ T_body_cam
+            self.est[k] = out.pose[:3, 3]
+        _log_growing(rec, "world/estimate/path", self.est, k, ESTIMATE_RGB)
+        if tracking:
+            T = out.pose @ self.T_body_cam
             rec.log("world/estimate/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            if rig is not None:
-                cam = rig.left
+            if self.rig is not None:
+                cam = self.rig.left
                 rec.log("world/estimate/camera/frustum", rr.Pinhole(
                     image_from_camera=cam.K, resolution=[cam.width, cam.height], camera_xyz=rr.ViewCoordinates.RDF,
-                    image_plane_distance=max(FRUSTUM_SHARE * extent, 1e-3), color=ESTIMATE_RGB))
+                    image_plane_distance=max(FRUSTUM_SHARE * self.extent, 1e-3), color=ESTIMATE_RGB))
         else:
             rec.log("world/estimate/camera", rr.Clear(recursive=True))
-        # 2. ground truth
-        if gt is not None:
-            _log_growing(rec, "world/ground_truth/path", gt, k, GT_RGB)
-            if np.isfinite(gt[k]).all():
-                rec.log("world/ground_truth/position", rr.Points3D(gt[k], colors=GT_RGB, radii=rr.Radius.ui_points(4)))
-        # 3. the place match of this frame, if any
-        rec_k, seg = matches.get(k, (None, None))
+        # 2. ground truth (displayed only)
+        if self.T_map_gt is not None and frame.gt_pose is not None:
+            g = self.T_map_gt @ np.asarray(frame.gt_pose, np.float64) @ np.linalg.inv(self.T_body_cam)
+            self.gt[k] = g[:3, 3]
+            _log_growing(rec, "world/ground_truth/path", self.gt, k, GT_RGB)
+            if np.isfinite(self.gt[k]).all():
+                rec.log("world/ground_truth/position", rr.Points3D(self.gt[k], colors=GT_RGB, radii=rr.Radius.ui_points(4)))
+        # 3. the place match of this frame, if any: query end at the estimate (else ground truth)
+        r = out.record
+        q = self.est[k] if tracking else self.gt[k]
+        seg = None if r is None or not np.isfinite(q).all() else np.stack([q, self.smap.poses[r.ref_idx, :3, 3]])
         for kind, rgb in (("accepted", ACCEPTED_RGB), ("rejected", REJECTED_RGB)):
-            mine = rec_k is not None and seg is not None and bool(rec_k.accepted) == (kind == "accepted")
+            mine = seg is not None and bool(r.accepted) == (kind == "accepted")
             rec.log(f"world/matches/{kind}", rr.LineStrips3D([seg], colors=rgb, radii=rr.Radius.ui_points(2),
-                                                              labels=[rec_k.reason or kind]) if mine else rr.Clear(recursive=False))
-        if rec_k is not None:
+                                                              labels=[r.reason or kind]) if mine else rr.Clear(recursive=False))
+        if r is not None:
             rec.log("matches/log", rr.TextLog(
-                f"frame {k}: reference {rec_k.ref_idx} score {rec_k.score:.3f} {'accepted' if rec_k.accepted else 'rejected'}"
-                f"{' (verified)' if rec_k.verified else ''}: {rec_k.reason}", level="INFO" if rec_k.accepted else "WARN"))
+                f"frame {k}: reference {r.ref_idx} score {r.score:.3f} {'accepted' if r.accepted else 'rejected'}"
+                f"{' (verified)' if r.verified else ''}: {r.reason}", level="INFO" if r.accepted else "WARN"))
         # 4. the image and the state
-        rec.log("camera/image", _image(query_ds[k]))
+        state = out.state.value
+        rec.log("camera/image", _image(frame))
         rec.log("state/localized", rr.Scalars(float(state == "tracking")))
-        rec.log("state/claimed", rr.Scalars(float(trace.claimed[k])))
-        if np.isfinite(trace.sigma[k]):
-            rec.log("state/sigma_m", rr.Scalars(float(trace.sigma[k])))
-        if gt is not None and tracking and np.isfinite(gt[k]).all():
-            rec.log("state/error_m", rr.Scalars(float(np.linalg.norm(est[k] - gt[k]))))
-        rec.log("state/log", rr.TextLog(f"frame {k}: {state} (session {session}){', claimed' if trace.claimed[k] else ''}",
+        rec.log("state/claimed", rr.Scalars(float(out.claimed)))
+        if np.isfinite(out.sigma_m):
+            rec.log("state/sigma_m", rr.Scalars(float(out.sigma_m)))
+        if tracking and np.isfinite(self.gt[k]).all():
+            rec.log("state/error_m", rr.Scalars(float(np.linalg.norm(self.est[k] - self.gt[k]))))
+        rec.log("state/log", rr.TextLog(f"frame {k}: {state} (session {out.session}){', claimed' if out.claimed else ''}",
                                         level="INFO" if state == "tracking" else "WARN"))
-    try:
-        rec.flush(timeout_sec=VIEWER_FLUSH_S if opts.spawn else 1e38)
-    except RuntimeError as exc:  # the spawned viewer did not come up: the file sink is still complete
-        log.warning("rerun viewer not reachable (%s)%s", exc, f"; the recording {opts.rrd} is complete" if opts.rrd else "")
-    rec.disconnect()  # closes the file (writes its footer)
-    if opts.rrd is not None:
-        log.info("rerun recording: %s (open it with `rerun %s`)", opts.rrd, opts.rrd)
-    return None if opts.rrd is None else Path(opts.rrd)
+
+    def close(self) -> Path | None:
+        """Flush and close; the .rrd written (None when only spawned)."""
+        opts = self.opts
+        try:
+            self.rec.flush(timeout_sec=VIEWER_FLUSH_S if opts.spawn else 1e38)
+        except RuntimeError as exc:  # the spawned viewer did not come up: the file sink is still complete
+            log.warning("rerun viewer not reachable (%s)%s", exc, f"; the recording {opts.rrd} is complete" if opts.rrd else "")
+        self.rec.disconnect()  # closes the file (writes its footer)
+        if opts.rrd is not None:
+            log.info("rerun recording: %s (open it with `rerun %s`)", opts.rrd, opts.rrd)
+        return None if opts.rrd is None else Path(opts.rrd)
