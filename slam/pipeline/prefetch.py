@@ -39,24 +39,22 @@ class Prefetch:
                 item = self.dataset[k]
                 self.read_seconds += time.perf_counter() - t0
                 self.reads += 1
-                while not self._stop.is_set():
-                    try:
-                        self._q.put(item, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
+                if not self._put(item):
+                    return
         except BaseException as exc:  # noqa: BLE001 - handed to the loop, raised there
-            self._put_final(exc)
+            self._put(exc)
             return
-        self._put_final(_END)
+        self._put(_END)
 
-    def _put_final(self, item) -> None:
+    def _put(self, item) -> bool:
+        """Into the queue once there is room; False when the loop stopped meanwhile."""
         while not self._stop.is_set():
             try:
                 self._q.put(item, timeout=0.1)
-                return
+                return True
             except queue.Full:
                 continue
+        return False
 
     def __iter__(self) -> Iterator:
         if self.depth == 0:
