@@ -102,7 +102,7 @@ def run(args) -> list[dict]:
                 # baselines use no positions, but odometry:map runs them through the same route filter
                 modes = args.positions if method == "deepseqslam" else \
                     ["none"] + [m for m in args.positions if m == "odometry:map"]
-                for mode in modes:
+                for mode, search in ((m, s) for m in modes for s in (args.search if method == "deepseqslam" else [None])):
                     pr = make_positions(mode, ref, seed=1, odometry_noise=noise)
                     pq = make_positions(mode, qry, seed=2, odometry_noise=noise)  # another traversal: other noise
                     params = {}
@@ -110,6 +110,7 @@ def run(args) -> list[dict]:
                         params = {**RECIPE, "seed": args.seed}
                         if args.epochs is not None:
                             params["epochs"] = args.epochs
+                        params["search"] = search
                     rec = build_recognizer(method, ds, pr.frame, params)
                     fit_kw = {}
                     if method == "deepseqslam":
@@ -133,6 +134,8 @@ def run(args) -> list[dict]:
                            **evaluate(top, ds, keep), "train_seconds": round(train_s, 1),
                            "match_seconds": round(match_s, 2), "descriptor_seconds": round(desc_s, 1),
                            "frames": int(keep.sum()), "tunnels": tunnels}
+                    if search is not None:
+                        row["search"] = search  # the last layer's place search (loop_closure.search)
                     if method == "deepseqslam":
                         row["train_accuracy"] = round(rec.train_result.train_accuracy, 4)
                         row["augmented_copies"] = 0 if fit_kw["augmented"] is None else len(fit_kw["augmented"])
@@ -204,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
     ap.add_argument("--epochs", type=int, default=None, help="DeepSeqSLAM cross-entropy epochs after the imprinted start (default 0 in every position mode)")
     ap.add_argument("--augment", type=int, default=None, help="augmented reference copies (default 8 patchnorm, 0 onnx)")
+    ap.add_argument("--search", default="auto", type=lambda s: s.split(","),
+                    help="DeepSeqSLAM place search, comma-separated rows: exact | faiss | auto (FAISS vs the exact reference)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--odometry-noise", type=float, default=1.0,
                     help="multiply every simulated wheel-odometry noise term (slam.positions.OdometryNoise) by this")
