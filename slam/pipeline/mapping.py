@@ -53,7 +53,8 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     StageSpec("scale", 3, (), ("frames",)),  # 2: + the constant-velocity gap errors; 3: + turn_deg
     StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
-    StageSpec("graph", 2, (  # 2: failed steps never surer than the first guess"slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
+    # graph v2: failed steps never surer than the first guess
+    StageSpec("graph", 2, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
                            "session.loss.fallback_gap_rot_rad", "session.loss.fallback_gap_trans_m",
                            "session.verification.sigma_m", "session.verification.sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
