@@ -1,25 +1,20 @@
-"""The localization session's per-frame loop: odometry, descriptor, place recognition, the match
-policy, iSAM2, and the relocalization state machine.
+"""The localization session's per-frame loop. ``SessionLoop.step(frame)`` runs one frame through
+the sensors and the ``Localizer``; ``SessionLoop.trace()`` hands the products over as one
+``trace.LoopTrace``. ``Localizer.step``, given the frame's odometry step and descriptor:
 
-``SessionLoop.step(frame)`` runs one frame through the sensors and the ``Localizer`` and keeps the
-products; ``SessionLoop.trace()`` hands them over as one ``trace.LoopTrace``.
-``Localizer.step`` is the decision part, given the frame's odometry step and descriptor:
+  odometry edge (or a gap's constant-velocity guess) [-> the frame's own GPS fix, ``GpsJoin``]
+  -> recognizer query over the last ds frames -> the match policy (``reacquire.MatchPolicy``:
+  relocalize while LOST, gate / verify / constrain while TRACKING, the nearest map place without
+  a match) -> the loss checks -> iSAM2 update, the online pose and its marginal sigmas -> claim.
 
-  odometry edge (or a gap's constant-velocity guess) -> recognizer query over the last ds frames
-  -> the match policy (``reacquire.MatchPolicy``: relocalize while LOST, gate / verify / constrain
-  while TRACKING, track on the nearest map place without a match) -> the loss checks -> iSAM2
-  update, the online pose and its marginal sigmas -> the claim.
-
-States: LOST (no map-frame estimate) and TRACKING. TRACKING -> LOST after
-``loss.after_odometry_failures`` failed odometry steps in a row (unless matches bridge them),
-``loss.after_rejections`` self-consistent matches that contradict the estimate,
-``loss.after_distance_m`` travelled with no accepted match, or a marginal position sigma above
-``loss.above_sigma_m``. A new backend session then starts, unanchored. A failed odometry step is
-the source's constant-velocity guess with sigmas growing with the failures in a row
-(``settings.fallback_information``), so the marginal covariance knows a gap. The system *claims*
-to be localized while TRACKING with marginal sigmas below ``tracking.claim_sigma_m`` / ``_deg``.
-Window positions for the recognizer come from the current estimate (map frame when tracking, the
-odometry chain when lost), never from ground truth unless ``place_recognition.positions`` says so.
+TRACKING -> LOST after ``loss.after_odometry_failures`` failed steps in a row (unless matches
+bridge them), ``loss.after_rejections`` self-consistent contradicting matches,
+``loss.after_distance_m`` without an accepted match, or a position sigma above
+``loss.above_sigma_m``; a new backend session then starts, unanchored. A failed step's sigmas grow
+with the failures in a row (``settings.fallback_information``). The system *claims* a pose while
+TRACKING with marginal sigmas below ``tracking.claim_sigma_m`` / ``_deg``. The recognizer's
+window positions come from the estimate (the chain while lost), never from ground truth unless
+``place_recognition.positions`` says so.
 """
 
 from __future__ import annotations
@@ -27,6 +22,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -36,6 +32,7 @@ from loop_closure.base import PlaceMatch, QueryWindow
 from slam.pipeline.adapters import planar_positions
 from slam.pipeline.outputs import PlaceMatchRecord
 from slam.pipeline.reacquire import MatchPolicy
+from slam.pipeline.relocalize import GpsJoin
 from slam.pipeline.settings import EffectiveConfig, fallback_information
 from slam.pipeline.trace import LoopTrace
 from slam.pipeline.track import State, Track
@@ -70,7 +67,8 @@ class Localizer:
     """
 
     def __init__(self, cfg: EffectiveConfig, map_poses: np.ndarray, recognizer, axes: tuple[int, int],
-                 verifier=None, ref_frame=None, positions_abs: np.ndarray | None = None) -> None:
+                 verifier=None, ref_frame=None, positions_abs: np.ndarray | None = None,
+                 gps: dict | None = None) -> None:
         from slam.pipeline.scale import DEPTH_PER_SPACING, NO_DEPTH, SceneScale, place_spacing, resolve_scale, unresolved
         from slam.pipeline.timing import StageClock
 
@@ -99,22 +97,16 @@ class Localizer:
         self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
         self.losses = 0
         self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
+        self.gps = dict(gps or {})  # frame -> the query's own GpsFix (map-frame positions), or none
+        self.gps_join = GpsJoin(self.track.map_poses, axes)
         self.track.new_session()
 
-    # shorthands of the session state the tests and the outputs read
-    @property
-    def local(self) -> list[np.ndarray]:
-        return self.track.local
-
-    @property
-    def state(self) -> State:
-        return self.track.state
+    local = property(lambda self: self.track.local, doc="T_chain_k of every frame (Track.local)")
+    state = property(lambda self: self.track.state, doc="lost | tracking (Track.state)")
 
     @property
     def stats(self):
-        """Counts of the run so far (``MatchPolicy`` stats with the loop's own losses and events)."""
-        from types import SimpleNamespace
-
+        """Counts of the run so far: ``MatchPolicy`` stats with the loop's losses (one namespace)."""
         return SimpleNamespace(**asdict(self.policy.stats), losses=self.losses)
 
     def final_poses(self) -> np.ndarray:
@@ -127,6 +119,7 @@ class Localizer:
         (its images) for geometric verification, or None."""
         t = self.track
         self._add_odometry(k, odo)
+        self._add_gps(k)
         self.desc.append(np.asarray(descriptor, dtype=np.float32))
         match = self._recognize(k)
         record = decision = None
@@ -192,6 +185,18 @@ class Localizer:
         if not np.any(info):
             info = fallback_information(self.s, self.odo_failures)
         self.track.add_odometry(k, T, info)
+
+    def _add_gps(self, k: int) -> None:
+        """The frame's own fix: a factor of the session, and while lost the evidence ``GpsJoin``
+        joins the session to the map by (through Track.anchor, as a match would)."""
+        fix = self.gps.get(k)
+        if fix is None:
+            return
+        how = self.gps_join.on_fix(k, fix, self.track, self.cfg)
+        if how is not None:
+            self.policy.stats.relocalizations += 1
+            self.events.append(f"frame {k}: relocalized (session {self.track.session}, {how})")
+            self.policy.reset()
 
     def _window_positions(self, lo: int, k: int) -> np.ndarray | None:
         if not self.uses_positions:

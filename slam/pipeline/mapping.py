@@ -47,8 +47,9 @@ MAP_META = "session_map.json"
 # whose code changes its products for the same inputs bumps its version.
 MAP_STAGES: tuple[StageSpec, ...] = (
     # 2: PnP RANSAC capped at 2000 iterations (was 100); 5: back to one source for the whole pass
-    # (3-4, a fresh source per chunk, broke the Nordland session, see framepass.run_frame_pass)
-    StageSpec("frames", 5, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
+    # (3-4, a fresh source per chunk, broke the Nordland session, see framepass.run_frame_pass); 6: GPS
+    # steps of the rig's camera, heading from a centred line fit, share-of-interval information
+    StageSpec("frames", 6, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
     StageSpec("scale", 3, (), ("frames",)),  # 2: + the constant-velocity gap errors; 3: + turn_deg
     StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",

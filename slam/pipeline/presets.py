@@ -38,10 +38,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "session": {
             # no depth sensor: the gates state the place spacing instead of the 3 x spacing guess
             "relocalization": {"consistency_m": 300.0},
-            "tracking": {"gate_m": 1000.0, "claim_sigma_m": 250.0},
             "loss": {"after_distance_m": 50000.0, "above_sigma_m": 3000.0,
                      "after_rejections": None},  # GPS odometry never drifts: contradictions are aliasing
             "evaluation": {"place_tolerance_m": 500.0},
+            # every season's fixes are the one summer track, which is also the ground truth: fused,
+            # they would score the track, not the session's place recognition
+            "tracking": {"gate_m": 1000.0, "claim_sigma_m": 250.0, "query_gps": "off"},
             "mapping": {"augment_copies": 8},  # the recipe of benchmarks/nordland.py
         },
         "place_recognition": {"method": "deepseqslam", "positions": "none", "params": {"whiten": "auto"}},

@@ -101,3 +101,70 @@ def geometric_anchor(anchors: list[tuple[int, np.ndarray]], k: int, n: int, tran
         if np.linalg.norm(D[:3, 3]) > trans_m or angle > rot_deg:
             return None
     return T_new
+
+
+def body_up(map_poses: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
+    """(3,) the map's up axis in the body frame (mean over the map's poses): the query's chain is
+    of the same body (one source, one rig), so this is its up too."""
+    up = np.zeros(3)
+    up[3 - axes[0] - axes[1]] = 1.0
+    u = np.einsum("nji,j->i", map_poses[:, :3, :3], up) if len(map_poses) else up
+    return u / max(np.linalg.norm(u), 1e-12)
+
+
+def gps_anchor(chain: np.ndarray, fixes: np.ndarray, up_in_body: np.ndarray, axes: tuple[int, int],
+                sigma_m: float) -> np.ndarray | None:
+    """T_map_chain (4, 4) from chain poses (n, 4, 4) and their fixes (n, 3): the chain's up (the
+    body's, ``up_in_body``) turned onto the map's, then the heading and position of a planar rigid
+    fit; None until the fixes span more than ``sigma_m`` (the heading is not observable before)."""
+    a, b = axes
+    if len(fixes) < 3 or np.ptp(fixes[:, [a, b]], axis=0).max() < 2.0 * sigma_m:
+        return None
+    from scipy.spatial.transform import Rotation
+
+    u = chain[:, :3, :3] @ up_in_body
+    up = np.zeros(3)
+    up[3 - a - b] = 1.0
+    R0 = Rotation.align_vectors(up[None], u.mean(axis=0)[None])[0].as_matrix()  # level the chain
+    x = chain[:, :3, 3] @ R0.T
+    xc, yc = x[:, [a, b]] - x[:, [a, b]].mean(0), fixes[:, [a, b]] - fixes[:, [a, b]].mean(0)
+    H = xc.T @ yc  # 2-D Procrustes: the rotation about up
+    th = np.arctan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
+    c, s_ = np.cos(th), np.sin(th)
+    Rz = np.eye(3)
+    Rz[np.ix_([a, b], [a, b])] = [[c, -s_], [s_, c]]
+    R = Rz @ R0
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, fixes.mean(axis=0) - R @ chain[:, :3, 3].mean(axis=0)
+    return T
+
+
+class GpsJoin:
+    """Joins a lost session to the map by its own GPS fixes (``session.tracking.query_gps``): every
+    fix is a factor of the session (Track.add_gps); while lost, once the fixes of the session span
+    more than their sigma, the rigid fit of its chain to them anchors it (``gps_anchor``)."""
+
+    def __init__(self, map_poses: np.ndarray, axes: tuple[int, int]) -> None:
+        self.axes = axes
+        self.up = body_up(map_poses, axes)
+        self.pending: list[int] = []  # frames of the current lost session with a fix
+        self.fixes: dict[int, np.ndarray] = {}
+
+    def on_fix(self, k: int, fix, track, cfg) -> str | None:
+        """Frame k's fix into ``track``; how the session was joined, or None."""
+        from frontend.base import information_from_sigmas
+
+        floor = cfg.slam.backend.gps_sigma_m
+        track.add_gps(k, fix, floor)
+        if track.state.value == "tracking":
+            return None
+        self.fixes[k] = np.asarray(fix.position, np.float64)
+        self.pending = [j for j in self.pending if track.in_session(j)] + [k]
+        T = gps_anchor(np.stack([track.local[j] for j in self.pending]), np.stack([self.fixes[j] for j in self.pending]),
+                       self.up, self.axes, floor)
+        if T is None:
+            return None
+        r = cfg.session.relocalization
+        track.anchor(T, information_from_sigmas(r.anchor_prior_rot_sigma_rad, r.anchor_prior_trans_sigma_m))
+        how, self.pending = f"{len(self.pending)} GPS fixes", []
+        return how

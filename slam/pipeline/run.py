@@ -115,7 +115,8 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             ref_ds = smap.open_reference(cfg)
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
-                    (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs)
+                    (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs,
+                    query_fixes(cfg, smap.dir, query_ds, frames))
     loop = SessionLoop(loc, odo, descriptor, place_image, frames)
     with loop_threads(cfg.session.loop_threads), Prefetch(query_ds, frames, cfg.session.prefetch_frames) as ahead:
         reader = iter(ahead)
@@ -131,6 +132,31 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     trace = loop.trace()
     trace.overlapped_seconds = ahead.timing()
     return trace
+
+
+def query_fixes(cfg: EffectiveConfig, map_dir: Path, query_ds, frames: int) -> dict:
+    """The query's own GPS fixes by frame (of the first ``frames``) when the session fuses them
+    (``session.tracking.query_gps``), else {}. Never on a map whose graph had no GPS factors: its
+    frame is not the GPS's."""
+    import json
+
+    from slam.errors import ConfigError
+    from slam.pipeline.adapters import gps_by_frame
+
+    mode = cfg.session.tracking.query_gps
+    if mode not in ("auto", "on", "off"):
+        raise ConfigError(f"session.tracking.query_gps must be auto, on or off, got {mode!r}")
+    if mode == "off" or (mode == "auto" and cfg.slam.odometry.source != "gps"):
+        return {}
+    try:
+        anchored = int(json.loads((Path(map_dir) / "stages" / "graph.json").read_text()).get("gps", 0)) > 0
+    except (OSError, ValueError, TypeError):
+        anchored = False
+    if not anchored:
+        log.warning("session.tracking.query_gps: the map's graph has no GPS factors, so the query's fixes are "
+                    "not in its frame; not used")
+        return {}
+    return {k: f for k, f in gps_by_frame(query_ds).items() if k < frames}
 
 
 def _session_scale(cfg: EffectiveConfig, smap) -> tuple[EffectiveConfig, dict[str, Any]]:

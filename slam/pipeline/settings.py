@@ -80,6 +80,12 @@ class TrackingParams:
     # current frame (iSAM2) is below this: during long odometry-only stretches it stops claiming
     claim_sigma_m: float | None = None
     claim_sigma_deg: float = 180.0  # ... and the marginal heading sigma (deg) below this
+    # the query's own GPS fixes as absolute factors (auto | on | off), only on a map whose graph
+    # was anchored to GPS (it lives in the GPS's frame); auto: when the odometry source is gps,
+    # whose steps are differences of these same fixes: a session that keeps only the differences
+    # has thrown away the absolute half of what the GPS measures. Their sigma is backend.gps_sigma_m
+    # at least (the fixes' errors are correlated over tens of seconds: worth less than reported)
+    query_gps: str = "auto"
 
 
 @dataclass

@@ -111,6 +111,13 @@ class Track:
                             RobustKernel(b.kernel), b.kernel_param, float(score))
         return bool(self.graph.add_place_constraint(c))
 
+    def add_gps(self, k: int, fix, sigma_floor_m: float) -> None:
+        """The query's own GPS fix of frame k as an absolute map-frame position (a map anchored to
+        GPS lives in the GPS's frame); it waits in the backend until the session is anchored."""
+        from slam.pipeline.adapters import gps_measurement
+
+        self.graph.add_gps(gps_measurement(self.session, k, fix, sigma_floor_m))
+
     # ------------------------------------------------------------------ after the loop
     def final_poses(self) -> np.ndarray:
         """(M, 4, 4) smoothed map-frame pose of every frame (NaN for frames of never-anchored sessions)."""

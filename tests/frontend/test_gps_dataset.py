@@ -35,9 +35,62 @@ def test_gps_chain_reproduces_track():
     assert abs(np.angle(np.exp(1j * (yaw - 3.7)))) < 0.15
     info = steps[5].information
     assert np.isclose(info[3, 3], 1 / (2 * 2.0**2)) and np.isclose(info[5, 5], 1 / (2 * 2.0**2))
-    # Yaw from the track direction over one step (a 4.996 m chord): sigma = sqrt(2) |sigma_xy| / chord.
-    chord = 2 * 50.0 * np.sin(0.05)  # between fixes interpolated on the polygon: within 1 %
-    assert np.isclose(info[2, 2], 1 / (np.sqrt(2) * np.hypot(2.0, 2.0) / chord) ** 2, rtol=1e-2)
+    # Yaw from a centred line fit over +-3 fixes: two consecutive fits share most fixes, so a
+    # step's yaw is far surer than one chord's (sqrt(2) |sigma_xy| / 5 m = 0.8 rad)
+    assert 1 / np.sqrt(info[2, 2]) < 0.2
+
+
+def _arc(n=60):
+    t = np.arange(0, float(n))  # 1 Hz fixes, 10 m/s along a gentle arc
+    s = 10.0 * t
+    return t, np.column_stack([s, 200.0 * (1 - np.cos(s / 200.0)), np.zeros_like(s)])
+
+
+def test_gps_information_matches_the_errors_of_noisy_fixes():
+    """A frame per fix: the steps' sigmas (yaw, along-track) are those of steps from noisy fixes."""
+    rng = np.random.default_rng(0)
+    t, p = _arc()
+    frames = np.arange(20.0, 40.0, 1.0) + 0.5
+
+    def chain(pos):
+        g = create_source("gps", track_timestamps=t, track_positions=pos, sigma=1.5)
+        return [g.step(f, {}) for f in frames]
+
+    clean = chain(p)
+    E = np.array([[np.linalg.inv(c.T_prev_curr) @ n.T_prev_curr for c, n in zip(clean[1:], noisy[1:])]
+                  for noisy in (chain(p + rng.normal(0, 1.5, p.shape) * [1, 1, 0]) for _ in range(200))])
+    yaw_err = np.arctan2(E[..., 1, 0], E[..., 0, 0])
+    sig_yaw = np.array([1 / np.sqrt(c.information[2, 2]) for c in clean[1:]])
+    sig_x = np.array([1 / np.sqrt(c.information[3, 3]) for c in clean[1:]])
+    ratio_yaw = np.median(np.sqrt(np.mean(yaw_err**2, axis=0)) / sig_yaw)
+    ratio_x = np.median(np.sqrt(np.mean(E[..., 0, 3] ** 2, axis=0)) / sig_x)
+    assert 0.8 < ratio_yaw < 1.25, ratio_yaw
+    assert 0.4 < ratio_x <= 1.05, ratio_x  # two frames half a fix off the fixes: sigma^2 / 2 of 2 sigma^2 claimed
+
+
+def test_gps_steps_inside_one_fix_interval_are_not_surer_together_than_two_fixes():
+    t, p = _arc()
+    g = create_source("gps", track_timestamps=t, track_positions=p, sigma=2.0)
+    steps = [g.step(f, {}) for f in np.arange(20.0, 21.01, 0.25)]
+    var = sum(1 / s.information[3, 3] for s in steps[1:])  # four steps across fixes 20 -> 21
+    assert np.isclose(var, 2 * 2.0**2)
+
+
+def test_gps_steps_are_of_the_forward_looking_camera_with_a_rig():
+    from frontend.base import CameraModel, StereoRig
+
+    t = np.arange(0, 20.0)
+    p = np.column_stack([10.0 * t, np.zeros_like(t), np.zeros_like(t)])  # east at 10 m/s
+    cam = CameraModel.from_params(100.0, 100.0, 50.0, 40.0, 100, 80)
+    with_rig = create_source("gps", StereoRig(left=cam), track_timestamps=t, track_positions=p, sigma=2.0)
+    bare = create_source("gps", track_timestamps=t, track_positions=p, sigma=2.0)
+    for g, forward in ((with_rig, [0, 0, 10.0]), (bare, [10.0, 0, 0])):
+        g.step(5.0, {})
+        s = g.step(6.0, {})
+        assert np.allclose(s.T_prev_curr[:3, 3], forward, atol=1e-9)
+        assert np.allclose(s.T_prev_curr[:3, :3], np.eye(3), atol=1e-9)
+    s, b = with_rig.step(7.0, {}), bare.step(7.0, {})  # the camera's yaw is about its y axis (down)
+    assert np.isclose(s.information[1, 1], b.information[2, 2]) and np.isclose(s.information[5, 5], b.information[3, 3])
 
 
 def test_gps_outside_track_and_fixes():
