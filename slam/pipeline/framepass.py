@@ -15,6 +15,7 @@ import numpy as np
 from slam.datasets.base import Dataset
 from slam.pipeline.adapters import place_image, thumbnail
 from slam.pipeline.odometry import OdometryChain, OnlineOdometry
+from slam.pipeline.prefetch import Prefetch
 from slam.pipeline.stages import ProgressFn
 
 log = logging.getLogger(__name__)
@@ -59,6 +60,9 @@ def sparse_points(frame, rig, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
+PREFETCH_FRAMES = 4  # frames read (rendered) ahead in a thread while the pass works (slam.pipeline.prefetch)
+
+
 def _pass_chunk(dataset: Dataset, odo: OnlineOdometry, descriptor, a: int, b: int, progress, stage, n) -> dict:
     rel = np.tile(np.eye(4), (b - a, 1, 1))
     info = np.zeros((b - a, 6, 6))
@@ -66,19 +70,19 @@ def _pass_chunk(dataset: Dataset, odo: OnlineOdometry, descriptor, a: int, b: in
     desc, thumbs = [], []
     cloud = np.full((b - a, CLOUD_POINTS, 3), np.nan)
     rng = np.random.default_rng(a)
-    for k in range(a, b):
-        frame = dataset[k]
-        s = odo.step(frame)
-        if k > 0:
-            rel[k - a], ok[k - a] = s.T_prev_curr, bool(s.ok)
-            info[k - a] = s.information if s.ok else 0.0
-        img = place_image(frame)
-        desc.append(descriptor.compute(img))
-        thumbs.append(thumbnail(img))
-        if k % CLOUD_EVERY == 0:
-            cloud[k - a] = sparse_points(frame, dataset.rig, rng)
-        if progress is not None:
-            progress(stage, k + 1, n)
+    with Prefetch(dataset, b, PREFETCH_FRAMES, start=a) as ahead:
+        for k, frame in zip(range(a, b), ahead):
+            s = odo.step(frame)
+            if k > 0:
+                rel[k - a], ok[k - a] = s.T_prev_curr, bool(s.ok)
+                info[k - a] = s.information if s.ok else 0.0
+            img = place_image(frame)
+            desc.append(descriptor.compute(img))
+            thumbs.append(thumbnail(img))
+            if k % CLOUD_EVERY == 0:
+                cloud[k - a] = sparse_points(frame, dataset.rig, rng)
+            if progress is not None:
+                progress(stage, k + 1, n)
     return {"rel": rel, "information": info, "ok": ok, "descriptors": np.stack(desc).astype(np.float32),
             "thumbnails": np.stack(thumbs), "cloud": cloud}
 

@@ -18,12 +18,11 @@ _END = object()
 
 
 class Prefetch:
-    """Iterate ``dataset[0 .. frames-1]`` with up to ``depth`` frames read ahead (depth 0: plain reads).
+    """Iterate ``dataset[start .. frames-1]`` with up to ``depth`` frames read ahead (depth 0: plain
+    reads). Use as a context manager so the reader stops when the loop ends early (an error, Ctrl-C)."""
 
-    Use as a context manager so the reader stops when the loop ends early (an error, Ctrl-C)."""
-
-    def __init__(self, dataset, frames: int, depth: int = 4) -> None:
-        self.dataset, self.frames, self.depth = dataset, int(frames), max(0, int(depth))
+    def __init__(self, dataset, frames: int, depth: int = 4, start: int = 0) -> None:
+        self.dataset, self.frames, self.depth, self.start = dataset, int(frames), max(0, int(depth)), int(start)
         self._q: queue.Queue = queue.Queue(maxsize=max(1, self.depth))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -32,7 +31,7 @@ class Prefetch:
 
     def _read(self) -> None:
         try:
-            for k in range(self.frames):
+            for k in range(self.start, self.frames):
                 if self._stop.is_set():
                     return
                 t0 = time.perf_counter()
@@ -58,7 +57,7 @@ class Prefetch:
 
     def __iter__(self) -> Iterator:
         if self.depth == 0:
-            for k in range(self.frames):
+            for k in range(self.start, self.frames):
                 yield self.dataset[k]
             return
         self._thread = threading.Thread(target=self._read, name="slam-prefetch", daemon=True)

@@ -51,3 +51,8 @@ def test_early_stop_ends_the_reader():
                 break
     assert ahead._thread is not None and not ahead._thread.is_alive()
     assert ahead.reads < 20  # it stopped reading ahead (bounded queue), not at the end of the traversal
+
+
+def test_a_start_index():
+    with Prefetch(Frames(10), 10, 2, start=6) as ahead:
+        assert [int(f[0]) for f in ahead] == [6, 7, 8, 9]
