@@ -10,8 +10,9 @@ runs one warm row per (condition, odometry source) on the day map (each source's
 once, on its first row, and kept beside the others); targets there: reloc recall >= 0.9 at
 precision >= 0.99 (mono 0.7 at 0.95) and fused ATE <= 0.5 x odometry-only.
 
-Default mode (no ``--grid``): cold, warm, and warm again without the prefetch thread
-(``session.prefetch_frames: 0``, the baseline of the overlap, measured in the same run), then
+Default mode (no ``--grid``): cold, warm, and warm again without the threads beside the loop
+(``session.prefetch_frames: 0``, ``parallel_recognizer: false``: the baseline of the overlap,
+measured in the same run), then
 their ratios. Targets (the
 embedded default, 2 CPU cores): cold run within 180 s; fused ATE <= 0.5 x odometry-only ATE;
 relocalization recall >= 0.9 at precision >= 0.99 (a goal, reported, not asserted).
@@ -60,7 +61,7 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
     st = res.metrics.get("stage_seconds") or {}
     out["session_seconds"] = st.get("session")
     out["localize_ms_per_frame"] = {k: v.get("ms_per_call") for k, v in (st.get("localize") or {}).items() if "ms_per_call" in v}
-    out["prefetch_thread"] = st.get("localize, prefetch thread")
+    out["beside_the_loop"] = st.get("localize, beside the loop")
     a, b = out["ate_rmse_m"], out["ate_rmse_odometry_only_m"]
     out["fused_over_odometry"] = None if a is None or not b else round(a / b, 4)
     return out
@@ -92,13 +93,14 @@ def main() -> int:
                     show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}", src, args.seed))
             return 0
         rows = {}
-        # the same warm session without the prefetch thread: the baseline of the overlap, same run
-        for label, sess in (("cold", None), ("warm", None), ("warm-no-prefetch", {"prefetch_frames": 0})):
+        # the same warm session without the threads beside the loop: the baseline of the overlap, same run
+        for label, sess in (("cold", None), ("warm", None),
+                            ("warm-no-threads", {"prefetch_frames": 0, "parallel_recognizer": False})):
             rows[label] = run(args.query, args.map, args.method, args.frames, root, label, args.odometry, args.seed, sess)
             show(rows[label])
         show({"run": "ratios", "warm_over_cold_wall": round(rows["warm"]["wall_s"] / rows["cold"]["wall_s"], 3),
-              "prefetch_over_no_prefetch_localize": round(rows["warm"]["seconds"] / rows["warm-no-prefetch"]["seconds"], 3),
-              "prefetch_over_no_prefetch_wall": round(rows["warm"]["wall_s"] / rows["warm-no-prefetch"]["wall_s"], 3)})
+              "threads_over_no_threads_localize": round(rows["warm"]["seconds"] / rows["warm-no-threads"]["seconds"], 3),
+              "threads_over_no_threads_wall": round(rows["warm"]["wall_s"] / rows["warm-no-threads"]["wall_s"], 3)})
     return 0
 
 

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict
 from types import SimpleNamespace
 
 import numpy as np
@@ -34,27 +35,13 @@ from slam.pipeline.outputs import PlaceMatchRecord
 from slam.pipeline.reacquire import MatchPolicy
 from slam.pipeline.relocalize import GpsJoin
 from slam.pipeline.settings import EffectiveConfig, fallback_information
-from slam.pipeline.trace import LoopTrace
+from slam.pipeline.trace import FrameOutcome, LoopTrace
+from slam.pipeline.timing import StageClock
 from slam.pipeline.track import State, Track
 
 log = logging.getLogger(__name__)
 
 __all__ = ["FrameOutcome", "Localizer", "SessionLoop", "State"]
-
-
-@dataclass
-class FrameOutcome:
-    """What the loop decided for one frame."""
-
-    index: int
-    state: State
-    session: int
-    match: PlaceMatch | None
-    record: PlaceMatchRecord | None
-    pose: np.ndarray | None  # online map-frame pose (None while lost)
-    claimed: bool = False  # the system claims to be localized (tracking and confident)
-    sigma_m: float = float("inf")  # marginal position sigma of the online pose
-    sigma_deg: float = float("inf")  # marginal heading sigma of the online pose
 
 
 class Localizer:
@@ -69,15 +56,9 @@ class Localizer:
     def __init__(self, cfg: EffectiveConfig, map_poses: np.ndarray, recognizer, axes: tuple[int, int],
                  verifier=None, ref_frame=None, positions_abs: np.ndarray | None = None,
                  gps: dict | None = None) -> None:
-        from slam.pipeline.scale import DEPTH_PER_SPACING, NO_DEPTH, SceneScale, place_spacing, resolve_scale, unresolved
-        from slam.pipeline.timing import StageClock
+        from slam.pipeline.scale import resolve_from_spacing
 
-        if unresolved(cfg):
-            # No measured scale given (a bare Localizer): the map's own place spacing, as for a
-            # reference without a depth sensor. The session passes the map's measured scale.
-            sp = place_spacing(np.asarray(map_poses, dtype=np.float64))
-            cfg, derived = resolve_scale(cfg, SceneScale(DEPTH_PER_SPACING * sp, sp, NO_DEPTH))
-            log.info("session gates from the map's place spacing %.3f m: %s", sp, derived)
+        cfg = resolve_from_spacing(cfg, map_poses)  # a bare Localizer; the session passes the measured scale
         self.cfg, self.s = cfg, cfg.session
         self.clock = StageClock()  # recognizer / verification / backend time (metrics.json stage_seconds)
         self.track = Track(cfg, map_poses, axes)
@@ -91,11 +72,9 @@ class Localizer:
         self.policy = MatchPolicy(self.s, self.track, min_score, verifier, ref_frame, self.clock)
         self.desc: list[np.ndarray] = []
         self.positions: list[np.ndarray] = []  # the recognizer's position input of each frame
-        self.odo_failures = 0
-        self.dist_since_accept = 0.0
-        self.frames_since_accept = 0
+        # failed odometry steps in a row; travel and frames since the last accepted match; losses
+        self.odo_failures, self.dist_since_accept, self.frames_since_accept, self.losses = 0, 0.0, 0, 0
         self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
-        self.losses = 0
         self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
         self.gps = dict(gps or {})  # frame -> the query's own GpsFix (map-frame positions), or none
         self.gps_join = GpsJoin(self.track.map_poses, axes)
@@ -114,14 +93,15 @@ class Localizer:
 
     # ------------------------------------------------------------------ per frame
     def step(self, k: int, timestamp: float, odo: OdometryStep | None, descriptor: np.ndarray,
-             frame=None) -> FrameOutcome:
+             frame=None, ahead: PlaceMatch | None = None) -> FrameOutcome:
         """Frame k: ``odo`` its body-frame step from frame k-1 (None for the first frame); ``frame``
-        (its images) for geometric verification, or None."""
+        (its images) for geometric verification, or None; ``ahead``: frame k's match queried
+        beforehand by ``query_ahead`` (a recognizer without position input), else queried here."""
         t = self.track
         self._add_odometry(k, odo)
         self._add_gps(k)
         self.desc.append(np.asarray(descriptor, dtype=np.float32))
-        match = self._recognize(k)
+        match = self._recognize(k) if ahead is None else ahead
         record = decision = None
         if match is not None:
             record = PlaceMatchRecord(k, float(timestamp), match.ref_idx, match.score, False, False, "")
@@ -218,6 +198,13 @@ class Localizer:
         self.positions.append(pos[-1])
         return pos
 
+    def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
+        """Frame k's match from its descriptor and the earlier frames' alone (no position input),
+        before the frame's odometry: the loop runs it beside the odometry. Changes no state."""
+        lo = max(0, k - self.ds + 1)
+        window = QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), None, k)
+        return self.rec.query(window)
+
     def _recognize(self, k: int) -> PlaceMatch | None:
         lo = max(0, k - self.ds + 1)
         window = QueryWindow(np.stack(self.desc[lo : k + 1]), self._window_positions(lo, k), k)
@@ -255,7 +242,8 @@ class SessionLoop:
     ``trace()`` returns everything the loop produced.
     """
 
-    def __init__(self, localizer: Localizer, odometry, descriptor, place_image, frames: int) -> None:
+    def __init__(self, localizer: Localizer, odometry, descriptor, place_image, frames: int,
+                 parallel: bool = True) -> None:
         self.loc, self.odo, self.descriptor, self.place_image = localizer, odometry, descriptor, place_image
         self.clock = localizer.clock
         self.frames = frames
@@ -268,16 +256,31 @@ class SessionLoop:
         self.records: list[PlaceMatchRecord] = []
         self.k = 0
         self._t0 = time.perf_counter()
+        self._pool = ThreadPoolExecutor(1, "slam-recognizer") if parallel and not localizer.uses_positions else None
+        self.overlapped = StageClock()  # the recognizer's own time in its thread
+
+    def _query(self, k: int, d: np.ndarray) -> PlaceMatch | None:
+        with self.overlapped("recognizer"):
+            return self.loc.query_ahead(k, d)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
 
     def step(self, frame) -> FrameOutcome:
         k = self.k
+        with self.clock("descriptor"):
+            d = self.descriptor.compute(self.place_image(frame))
+        # without a position input the recognizer needs no odometry: it runs beside it (torch and
+        # OpenCV release the GIL), on the second core
+        job = self._pool.submit(self._query, k, d) if self._pool is not None else None
         with self.clock("odometry"):
             odo = self.odo.step(frame)
         self.odo_ok[k] = k == 0 or odo.ok
-        with self.clock("descriptor"):
-            d = self.descriptor.compute(self.place_image(frame))
+        with self.clock("recognizer (waiting, run beside the odometry)"):
+            ahead = None if job is None else job.result()
         self.timestamps[k] = float(frame.timestamp)
-        out = self.loc.step(k, self.timestamps[k], None if k == 0 else odo, d, frame)
+        out = self.loc.step(k, self.timestamps[k], None if k == 0 else odo, d, frame, ahead)
         if out.record is not None:
             self.records.append(out.record)
         if out.state is State.tracking and out.pose is not None:
@@ -288,8 +291,7 @@ class SessionLoop:
         return out
 
     def trace(self) -> LoopTrace:
-        n, loc = self.k, self.loc
-        st = loc.stats
+        n, loc, st = self.k, self.loc, self.loc.stats
         pos = np.stack(loc.positions) if loc.positions else None
         return LoopTrace(self.timestamps[:n], self.online[:n], self.claimed[:n], np.stack(loc.local), self.records,
                          self.sigma[:n], self.state, time.perf_counter() - self._t0, self.odo_ok[:n],

@@ -117,20 +117,23 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
                     (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs,
                     query_fixes(cfg, smap.dir, query_ds, frames))
-    loop = SessionLoop(loc, odo, descriptor, place_image, frames)
-    with loop_threads(cfg.session.loop_threads), Prefetch(query_ds, frames, cfg.session.prefetch_frames) as ahead:
-        reader = iter(ahead)
-        for k in range(frames):
-            with loop.clock("dataset read / render"):  # waiting for the prefetch thread
-                frame = next(reader)
-            out = loop.step(frame)
-            if watch is not None:
-                with loop.clock("viewer"):
-                    watch(k, frame, out)
-            if progress is not None:
-                progress("localize", k + 1, frames, out.state.value)
+    loop = SessionLoop(loc, odo, descriptor, place_image, frames, cfg.session.parallel_recognizer)
+    try:
+        with loop_threads(cfg.session.loop_threads), Prefetch(query_ds, frames, cfg.session.prefetch_frames) as ahead:
+            reader = iter(ahead)
+            for k in range(frames):
+                with loop.clock("dataset read / render"):  # waiting for the prefetch thread
+                    frame = next(reader)
+                out = loop.step(frame)
+                if watch is not None:
+                    with loop.clock("viewer"):
+                        watch(k, frame, out)
+                if progress is not None:
+                    progress("localize", k + 1, frames, out.state.value)
+    finally:
+        loop.close()
     trace = loop.trace()
-    trace.overlapped_seconds = ahead.timing()
+    trace.overlapped_seconds = {**ahead.timing(), **loop.overlapped.to_json()}
     return trace
 
 
@@ -207,8 +210,9 @@ def _stage_seconds(mres, t_map: float, trace: LoopTrace, loc_seconds: float, t_e
                     "evaluate": round(t_eval, 3)},
         "map": mres.stage_seconds,
         "localize": {**per_frame, "gating and bookkeeping": {"seconds": round(other, 3)}},
-        # in the background beside the loop (its time overlaps the loop's)
-        "localize, prefetch thread": trace.overlapped_seconds,
+        # in threads beside the loop (the prefetch thread's reads, the recognizer run beside the
+        # odometry): their time overlaps the loop's
+        "localize, beside the loop": trace.overlapped_seconds,
     }
 
 

@@ -239,6 +239,17 @@ def unresolved(cfg: EffectiveConfig) -> list[str]:
     return [k for k in (*FACTORS, ANGLE_KEY) if _setting(cfg, k) is None]
 
 
+def resolve_from_spacing(cfg: EffectiveConfig, map_poses: np.ndarray) -> EffectiveConfig:
+    """``cfg`` with what is still unresolved derived from the map's own place spacing (as for a
+    reference without a depth sensor): for a Localizer given no measured scale."""
+    if not unresolved(cfg):
+        return cfg
+    sp = place_spacing(np.asarray(map_poses, dtype=np.float64))
+    cfg, derived = resolve_scale(cfg, SceneScale(DEPTH_PER_SPACING * sp, sp, NO_DEPTH))
+    log.info("session gates from the map's place spacing %.3f m: %s", sp, derived)
+    return cfg
+
+
 def map_scale(map_dir: Path, dataset_fn, poses: np.ndarray, remeasure: bool = False,
               ok: np.ndarray | None = None) -> SceneScale:
     """The scale kept in ``map_dir`` (``scale.json``), measured from ``dataset_fn()`` and the

@@ -146,6 +146,8 @@ class SessionParams:
     loop_threads: int | None = 1
     # query frames read (rendered) ahead in a background thread while the loop works (0: none)
     prefetch_frames: int = 4
+    # a recognizer without position input runs in a thread beside the frame's odometry
+    parallel_recognizer: bool = True
     max_frames: int | None = None  # use only the first N query frames (quick looks)
     dataset_options: dict[str, Any] = field(default_factory=dict)  # passed to both datasets' loaders
     preset: str | None = None  # the named preset applied under the config file (slam.pipeline.presets)

@@ -35,3 +35,18 @@ class LoopTrace:
         rel[0] = np.eye(4)
         rel[1:] = np.linalg.inv(self.local[:-1]) @ self.local[1:]
         return rel
+
+
+@dataclass
+class FrameOutcome:
+    """What the loop decided for one frame."""
+
+    index: int
+    state: Any  # track.State
+    session: int
+    match: Any  # loop_closure.base.PlaceMatch | None
+    record: Any  # outputs.PlaceMatchRecord | None
+    pose: np.ndarray | None  # online map-frame pose (None while lost)
+    claimed: bool = False  # the system claims to be localized (tracking and confident)
+    sigma_m: float = float("inf")  # marginal position sigma of the online pose
+    sigma_deg: float = float("inf")  # marginal heading sigma of the online pose

@@ -148,9 +148,14 @@ def test_stage_seconds_break_the_run_down(built):
     t = m["stage_seconds"]
     assert set(t["map"]) == {"frames", "scale", "loops", "graph", "training", "save"}
     loop = t["localize"]
-    for part in ("dataset read / render", "odometry", "descriptor", "recognizer", "backend"):
+    for part in ("dataset read / render", "odometry", "descriptor", "backend"):
         assert loop[part]["calls"] >= FRAMES - 1, part
         assert loop[part]["seconds"] > 0
+    # the recognizer (no position input) and the reads run in threads beside the loop
+    beside = t["localize, beside the loop"]
+    for part in ("dataset read / render", "recognizer"):
+        assert beside[part]["calls"] == FRAMES and beside[part]["seconds"] > 0, part
+    assert loop["recognizer (waiting, run beside the odometry)"]["calls"] == FRAMES
     parts = sum(v["seconds"] for v in loop.values())
     assert parts == pytest.approx(t["session"]["localize"], abs=0.05)  # "gating and bookkeeping" is the rest
     assert loop["gating and bookkeeping"]["seconds"] >= -0.01
