@@ -111,6 +111,8 @@ def run(args) -> list[dict]:
                         if args.epochs is not None:
                             params["epochs"] = args.epochs
                         params["search"] = search
+                        if args.search_params:
+                            params["search_params"] = json.loads(args.search_params)
                     rec = build_recognizer(method, ds, pr.frame, params)
                     fit_kw = {}
                     if method == "deepseqslam":
@@ -209,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--augment", type=int, default=None, help="augmented reference copies (default 8 patchnorm, 0 onnx)")
     ap.add_argument("--search", default="auto", type=lambda s: s.split(","),
                     help="DeepSeqSLAM place search, comma-separated rows: exact | faiss | auto (FAISS vs the exact reference)")
+    ap.add_argument("--search-params", default=None, help='loop_closure.search.SearchConfig fields as JSON, e.g. \'{"candidates": 64}\'')
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--odometry-noise", type=float, default=1.0,
                     help="multiply every simulated wheel-odometry noise term (slam.positions.OdometryNoise) by this")
