@@ -54,11 +54,17 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
     if odometry:
         over["odometry"] = {"source": odometry}
     cfg = load_session_config(None, over, preset, name)
+    from slam.errors import SessionStoppedError
+
     t0 = time.perf_counter()
-    res = run_session(query, ref, cfg, output=root / f"run-{label}")
-    out = {"run": label, "query": query, "seed": seed, "odometry_source": odometry or cfg.slam.odometry.source, "reference": res.reference, "wall_s": round(time.perf_counter() - t0, 2)}
-    out.update({k: res.metrics.get(k) for k in KEYS})
-    st = res.metrics.get("stage_seconds") or {}
+    try:
+        metrics = run_session(query, ref, cfg, output=root / f"run-{label}").metrics
+    except SessionStoppedError:  # the frames before the stop were evaluated and written: report them
+        metrics = json.loads((root / f"run-{label}" / "metrics.json").read_text())
+    out = {"run": label, "query": query, "seed": seed, "odometry_source": odometry or cfg.slam.odometry.source,
+           "reference": metrics.get("reference"), "wall_s": round(time.perf_counter() - t0, 2), "stopped": metrics.get("stopped")}
+    out.update({k: metrics.get(k) for k in KEYS})
+    st = metrics.get("stage_seconds") or {}
     out["session_seconds"] = st.get("session")
     out["localize_ms_per_frame"] = {k: v.get("ms_per_call") for k, v in (st.get("localize") or {}).items() if "ms_per_call" in v}
     out["beside_the_loop"] = st.get("localize, beside the loop")

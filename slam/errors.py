@@ -58,3 +58,8 @@ class EvaluationError(SlamError):
 
 class MapError(SlamError):
     """A saved map is missing, truncated or of another format version."""
+
+
+class SessionStoppedError(SlamError):
+    """A localization session could not go on (e.g. its pose graph became ill-posed); the frames
+    processed until then were evaluated and written, and the message says where."""

@@ -27,6 +27,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from backend.errors import BackendError
 from backend.types import NodeKey
 from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch, QueryWindow
@@ -40,8 +41,6 @@ from slam.pipeline.timing import StageClock
 from slam.pipeline.track import State, Track
 
 log = logging.getLogger(__name__)
-
-__all__ = ["FrameOutcome", "Localizer", "SessionLoop", "State"]
 
 
 class Localizer:
@@ -247,17 +246,15 @@ class SessionLoop:
         self.loc, self.odo, self.descriptor, self.place_image = localizer, odometry, descriptor, place_image
         self.clock = localizer.clock
         self.frames = frames
-        self.timestamps = np.zeros(frames)
-        self.online = np.full((frames, 4, 4), np.nan)
-        self.claimed = np.zeros(frames, bool)
-        self.sigma = np.full(frames, np.inf)
-        self.odo_ok = np.ones(frames, bool)
-        self.state: list[tuple[str, int]] = []
+        self.timestamps, self.online = np.zeros(frames), np.full((frames, 4, 4), np.nan)
+        self.claimed, self.sigma, self.odo_ok = np.zeros(frames, bool), np.full(frames, np.inf), np.ones(frames, bool)
+        self.state: list[tuple[str, int]] = []  # (state, backend session) per frame
         self.records: list[PlaceMatchRecord] = []
-        self.k = 0
+        self.k = 0  # frames done
         self._t0 = time.perf_counter()
         self._pool = ThreadPoolExecutor(1, "slam-recognizer") if parallel and not localizer.uses_positions else None
         self.overlapped = StageClock()  # the recognizer's own time in its thread
+        self.stopped: dict | None = None  # {frame, error}: set by the caller when a step failed
 
     def _query(self, k: int, d: np.ndarray) -> PlaceMatch | None:
         with self.overlapped("recognizer"):
@@ -271,8 +268,7 @@ class SessionLoop:
         k = self.k
         with self.clock("descriptor"):
             d = self.descriptor.compute(self.place_image(frame))
-        # without a position input the recognizer needs no odometry: it runs beside it (torch and
-        # OpenCV release the GIL), on the second core
+        # no position input: the recognizer runs beside the odometry (both release the GIL)
         job = self._pool.submit(self._query, k, d) if self._pool is not None else None
         with self.clock("odometry"):
             odo = self.odo.step(frame)
@@ -285,14 +281,19 @@ class SessionLoop:
             self.records.append(out.record)
         if out.state is State.tracking and out.pose is not None:
             self.online[k], self.claimed[k] = out.pose, out.claimed
-        self.sigma[k] = out.sigma_m
+        self.sigma[k], self.k = out.sigma_m, k + 1
         self.state.append((out.state.value, out.session))
-        self.k += 1
         return out
 
     def trace(self) -> LoopTrace:
+        """The products of the frames done (a frame the loop stopped in is not one of them)."""
         n, loc, st = self.k, self.loc, self.loc.stats
-        pos = np.stack(loc.positions) if loc.positions else None
-        return LoopTrace(self.timestamps[:n], self.online[:n], self.claimed[:n], np.stack(loc.local), self.records,
-                         self.sigma[:n], self.state, time.perf_counter() - self._t0, self.odo_ok[:n],
-                         loc.final_poses(), np.stack(loc.desc), pos, vars(st), self.clock.to_json())
+        pos = np.stack(loc.positions[:n]) if loc.positions else None
+        try:  # an ill-posed graph (the loop stopped) has no smoothed estimate: the online one stands in
+            fused = loc.final_poses()[:n]
+        except BackendError:
+            fused = self.online[:n].copy()
+        return LoopTrace(self.timestamps[:n], self.online[:n], self.claimed[:n], np.stack(loc.local[:n]),
+                         [r for r in self.records if r.query_idx < n], self.sigma[:n], self.state[:n],
+                         time.perf_counter() - self._t0, self.odo_ok[:n], fused, np.stack(loc.desc[:n]), pos, vars(st),
+                         self.clock.to_json(), stopped=self.stopped)

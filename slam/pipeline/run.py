@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from slam.datasets.registry import default_reference, resolve_spec
-from slam.errors import ConfigError
+from backend.errors import BackendError
+from slam.errors import ConfigError, SessionStoppedError
 from slam.fileio import atomic_write_json
 from slam.pipeline.mapfile import load_session_map
 from slam.pipeline.mapping import build_map, default_map_dir, open_dataset
@@ -124,7 +125,12 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             for k in range(frames):
                 with loop.clock("dataset read / render"):  # waiting for the prefetch thread
                     frame = next(reader)
-                out = loop.step(frame)
+                try:
+                    out = loop.step(frame)
+                except BackendError as exc:  # the graph cannot go on: keep the frames before, report
+                    loop.stopped = {"frame": k, "error": str(exc)}
+                    log.error("frame %d: the session stops (%s); the %d frames before are evaluated", k, exc, k)
+                    break
                 if watch is not None:
                     with loop.clock("viewer"):
                         watch(k, frame, out)
@@ -226,6 +232,7 @@ class Session:
         self.data_root, self.progress, self.viewer = data_root, progress, viewer
         self.t_start = time.perf_counter()
         self.seconds: dict[str, float] = {}
+        self.stopped: dict[str, Any] | None = None  # {frame, error} when the loop could not go on
 
     def run(self) -> SessionResult:
         self.open()
@@ -266,6 +273,9 @@ class Session:
         trace = localize(self.query_ds, self.smap, self.cfg, make_descriptor(dc.name, dc.params), self.progress,
                          self.frames, None if self.recorder is None else self.recorder.frame)
         self.seconds["localize"] = time.perf_counter() - t0
+        self.stopped = trace.stopped
+        if self.stopped is not None:
+            self.frames = len(trace.timestamps)  # evaluate and write what was processed
         return trace
 
     def evaluate(self, trace: LoopTrace) -> tuple[dict[str, Any], Any]:
@@ -294,6 +304,7 @@ class Session:
             "reference": self.reference,
             "map_dir": str(self.map_dir.resolve()),
             "stage_seconds": _stage_seconds(self.mres, self.seconds["map"], trace, loc_s, self.seconds["evaluate"]),
+            "stopped": self.stopped,  # None, or {frame, error}: the session could not go on past that frame
         })
         return metrics, ev
 
@@ -310,6 +321,10 @@ class Session:
         metrics["stage_seconds"]["session"]["write outputs"] = round(time.perf_counter() - t0, 3)
         metrics["total_seconds"] = round(time.perf_counter() - self.t_start, 3)
         files["metrics.json"] = atomic_write_json(run_dir / "metrics.json", metrics)  # last, once
+        if self.stopped is not None:
+            raise SessionStoppedError(f"{self.query}: the session stopped at frame {self.stopped['frame']} "
+                                      f"({self.stopped['error']}); the {self.frames} frames before are evaluated "
+                                      f"and written to {run_dir} (metrics.json 'stopped')")
         return SessionResult(run_dir, self.query, self.reference, self.map_dir, metrics, files)
 
 

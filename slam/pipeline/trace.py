@@ -28,6 +28,7 @@ class LoopTrace:
     stats: dict[str, Any] = field(default_factory=dict)  # relocalizations, losses, accepted, ... events
     stage_seconds: dict[str, Any] = field(default_factory=dict)  # the loop's StageClock
     overlapped_seconds: dict[str, Any] = field(default_factory=dict)  # work beside the loop (prefetch thread)
+    stopped: dict[str, Any] | None = None  # {frame, error} when the loop could not go on (frames before it kept)
 
     def odometry_steps(self) -> np.ndarray:
         """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""

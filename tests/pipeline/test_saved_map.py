@@ -240,3 +240,32 @@ def test_run_ground_truth_file_gives_the_place_metrics_of_the_poses(built, tmp_p
     assert main(["run", "--config", str(cfg), "--output", str(tmp_path / "bad"), "--quiet", "--ground-truth", str(bad)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "short.npz" in err[0]
+
+
+@pytest.mark.timeout(600)
+def test_a_session_that_cannot_go_on_keeps_the_frames_before(built, tmp_path, monkeypatch, capsys):
+    """An ill-posed pose graph at frame 45: the 45 frames before are evaluated and written,
+    metrics.json says where it stopped, and the CLI exits 1 with one line naming the folder."""
+    from backend.errors import BackendError
+    from slam.pipeline.localization import Localizer
+
+    root, cfg, _ = built
+    real = Localizer.step
+
+    def step(self, k, *a, **kw):
+        if k == 45:
+            raise BackendError("iSAM2 update failed: Indeterminate linear system (injected)")
+        return real(self, k, *a, **kw)
+
+    monkeypatch.setattr(Localizer, "step", step)
+    out = tmp_path / "stopped"
+    capsys.readouterr()
+    assert main(["run", "--config", str(cfg), "--output", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "stopped at frame 45" in err[0] and str(out) in err[0]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["stopped"]["frame"] == 45 and "Indeterminate" in m["stopped"]["error"] and m["frames"] == 45
+    rows = list(csv.DictReader(open(out / "frames.csv")))
+    assert len(rows) == 45 and (out / "trajectory_odometry_only.tum").exists()
+    one = json.loads((root / "run1" / "metrics.json").read_text())
+    assert m["relocalizations"] == one["relocalizations"]  # the frames before are the full run's
