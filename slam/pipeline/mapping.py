@@ -51,7 +51,7 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # steps of the rig's camera, heading from a centred line fit, share-of-interval information
     StageSpec("frames", 6, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
-    StageSpec("scale", 3, (), ("frames",)),  # 2: + the constant-velocity gap errors; 3: + turn_deg
+    StageSpec("scale", 4, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
     StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     # graph v2: failed steps never surer than the first guess

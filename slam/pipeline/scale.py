@@ -138,20 +138,25 @@ def constant_velocity_errors(poses: np.ndarray, ok: np.ndarray | None = None, st
     return tuple(np.maximum.accumulate(out_r).round(6).tolist()), tuple(np.maximum.accumulate(out_t).round(6).tolist())
 
 
-def turn_over_travel(poses: np.ndarray, travel_m: float, q: float = GAP_QUANTILE) -> float | None:
+def turn_over_travel(poses: np.ndarray, travel_m: float, ok: np.ndarray | None = None,
+                     q: float = GAP_QUANTILE) -> float | None:
     """The q-th percentile [deg] of the rotation between each pose of the (N, 4, 4) chain and the
-    first later one at least ``travel_m`` further along it (None: the chain never travels that far).
-    A car turns ~20 deg in 5 m at the 95th percentile; a handheld camera 40-70 deg in a metre."""
+    first later one at least ``travel_m`` further along it, over stretches of good steps only
+    (``ok`` (N,): the source's verdicts; a guessed step's turn is no measurement). None: no such
+    stretch travels that far. A car turns ~25 deg in 5 m at the 95th percentile; a handheld camera
+    35-60 deg in a metre."""
     from scipy.spatial.transform import Rotation
 
     P = np.asarray(poses, np.float64)
-    ok = np.isfinite(P.reshape(len(P), -1)).all(axis=1)
-    P = P[ok]
-    if len(P) < 2 or not travel_m > 0:
+    if len(P) < 2 or not travel_m > 0 or not np.isfinite(P).all():
         return None
+    good = np.ones(len(P), bool) if ok is None else np.asarray(ok, bool).copy()
+    good[0] = True
+    bad_before = np.cumsum(~good)  # failed steps up to each pose
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1))])
     j = np.searchsorted(s, s + travel_m)
     i = np.nonzero(j < len(P))[0]
+    i = i[bad_before[j[i]] == bad_before[i]]  # no failed step within (i, j]
     if not len(i):
         return None
     R = np.einsum("nji,njk->nik", P[i, :3, :3], P[j[i], :3, :3])  # R_i^T R_j
@@ -203,7 +208,7 @@ def measure_scale(dataset, chain_poses: np.ndarray, ok: np.ndarray | None = None
         raise ValueError("the reference neither measures depth nor moves: no scale to derive the gates from")
     else:
         depth, source = DEPTH_PER_SPACING * spacing, NO_DEPTH
-    turn = turn_over_travel(chain_poses, FACTORS["session.verification.max_offset_m"] * depth)
+    turn = turn_over_travel(chain_poses, FACTORS["session.verification.max_offset_m"] * depth, ok)
     return SceneScale(depth, spacing, source, gap_r, gap_t, None if turn is None else round(turn, 3))
 
 

@@ -143,3 +143,15 @@ def test_gap_errors_become_the_fallback_of_a_session(tmp_path):
     assert load_scale(tmp_path) == sc
     (tmp_path / "scale.json").write_text('{"scene_depth_m": 8.0, "place_spacing_m": 2.7, "depth_source": "stereo"}')
     assert load_scale(tmp_path) is None
+
+
+def test_turn_over_travel_counts_only_stretches_of_good_steps():
+    """A failed step's guessed rotation is no measurement: a 90 deg jump on a failed step of a
+    straight line is left out; the same jump on a good step is the turn."""
+    line = np.repeat(np.eye(4)[None], 50, axis=0)
+    line[:, 0, 3] = np.arange(50)
+    line[25:, :2, :2] = [[0.0, -1.0], [1.0, 0.0]]  # a 90 deg turn between poses 24 and 25
+    ok = np.ones(50, bool)
+    assert turn_over_travel(line, 3.0, ok) > 45.0  # 3 of the 47 stretches turn 90 deg: the 95th percentile sees it
+    ok[25] = False
+    assert turn_over_travel(line, 3.0, ok) == pytest.approx(0.0, abs=1e-9)
