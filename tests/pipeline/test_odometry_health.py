@@ -39,7 +39,7 @@ def test_frozen_source_says_so_even_when_it_claims_success():
 
 def test_session_reports_and_warns(tmp_path, caplog):
     from slam.pipeline.odometry import OdometryChain
-    from slam.pipeline.run import _odometry_health
+    from slam.pipeline.session_info import odometry_health_metrics as _odometry_health
     from slam.pipeline.trace import LoopTrace
 
     n = 12
