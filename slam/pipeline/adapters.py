@@ -161,8 +161,12 @@ def per_frame_gt(dataset, frames: int | None = None) -> np.ndarray | None:
         dt = float(np.median(np.diff(ts))) if n > 1 else 0.05
         a = associate(ts, gt.timestamps, max_diff=0.5 * dt)
         out[a.a] = gt.poses[a.b]
-    rig = getattr(dataset, "rig", None)
+    return body_from_camera(out, getattr(dataset, "rig", None))
+
+
+def body_from_camera(T_world_left: np.ndarray, rig) -> np.ndarray:
+    """T_world_body of (..., 4, 4) left-camera poses: T_world_left @ inv(rig.T_body_left)."""
     T_body_left = None if rig is None else getattr(rig, "T_body_left", None)
-    if T_body_left is not None and not np.allclose(T_body_left, np.eye(4)):
-        out = out @ np.linalg.inv(np.asarray(T_body_left, dtype=np.float64))
-    return out
+    if T_body_left is None or np.allclose(T_body_left, np.eye(4)):
+        return T_world_left
+    return T_world_left @ np.linalg.inv(np.asarray(T_body_left, dtype=np.float64))

@@ -60,17 +60,15 @@ def sparse_points(frame, rig, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-PREFETCH_FRAMES = 4  # frames read (rendered) ahead in a thread while the pass works (slam.pipeline.prefetch)
-
-
-def _pass_chunk(dataset: Dataset, odo: OnlineOdometry, descriptor, a: int, b: int, progress, stage, n) -> dict:
+def _pass_chunk(dataset: Dataset, odo: OnlineOdometry, descriptor, a: int, b: int, progress, stage, n,
+                prefetch: int) -> dict:
     rel = np.tile(np.eye(4), (b - a, 1, 1))
     info = np.zeros((b - a, 6, 6))
     ok = np.ones(b - a, bool)
     desc, thumbs = [], []
     cloud = np.full((b - a, CLOUD_POINTS, 3), np.nan)
     rng = np.random.default_rng(a)
-    with Prefetch(dataset, b, PREFETCH_FRAMES, start=a) as ahead:
+    with Prefetch(dataset, b, prefetch, start=a) as ahead:
         for k, frame in zip(range(a, b), ahead):
             s = odo.step(frame)
             if k > 0:
@@ -88,8 +86,10 @@ def _pass_chunk(dataset: Dataset, odo: OnlineOdometry, descriptor, a: int, b: in
 
 
 def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chunk_dir: Path | None = None,
-                   progress: ProgressFn | None = None, stage: str = "frames", frames: int | None = None) -> FramePass:
-    """Odometry + descriptors + thumbnails of the first ``frames`` frames (default all).
+                   progress: ProgressFn | None = None, stage: str = "frames", frames: int | None = None,
+                   prefetch: int = 4) -> FramePass:
+    """Odometry + descriptors + thumbnails of the first ``frames`` frames (default all), with
+    ``prefetch`` frames read ahead in a thread (``session.prefetch_frames``; 0: none).
 
     With ``chunk_dir`` the pass is saved in chunks of CHUNK frames and an interrupted pass resumes
     at the first missing chunk: a fresh odometry source is primed on the frame before it, so the
@@ -120,7 +120,7 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
             odo = OnlineOdometry(dataset, source, params, n)
             if a > 0:
                 odo.step(dataset[a - 1])  # prime the tracker; its own step is not used
-        part = _pass_chunk(dataset, odo, descriptor, a, b, progress, stage, n)
+        part = _pass_chunk(dataset, odo, descriptor, a, b, progress, stage, n, prefetch)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             with atomic_path(path) as tmp:

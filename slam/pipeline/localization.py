@@ -93,14 +93,13 @@ class Localizer:
     # ------------------------------------------------------------------ per frame
     def step(self, k: int, timestamp: float, odo: OdometryStep | None, descriptor: np.ndarray,
              frame=None, ahead: PlaceMatch | None = None) -> FrameOutcome:
-        """Frame k: ``odo`` its body-frame step from frame k-1 (None for the first frame); ``frame``
-        (its images) for geometric verification, or None; ``ahead``: frame k's match queried
-        beforehand by ``query_ahead`` (a recognizer without position input), else queried here."""
+        """Frame k: ``odo`` its body-frame step from k-1 (None at frame 0); ``frame`` (images) for
+        verification, or None; ``ahead``: its match from ``query_ahead``, else queried here."""
         t = self.track
         self._add_odometry(k, odo)
         self._add_gps(k)
+        match = self._recognize(k, descriptor) if ahead is None else ahead
         self.desc.append(np.asarray(descriptor, dtype=np.float32))
-        match = self._recognize(k) if ahead is None else ahead
         record = decision = None
         if match is not None:
             record = PlaceMatchRecord(k, float(timestamp), match.ref_idx, match.score, False, False, "")
@@ -116,7 +115,7 @@ class Localizer:
         with self.clock("backend"):
             t.graph.update()
             pose = t.predicted(k) if t.state is State.tracking else None
-            sigma, sigma_deg = self._marginal_sigmas(k) if pose is not None else (float("inf"), float("inf"))
+            sigma, sigma_deg = self._marginal_sigmas(k, pose) if pose is not None else (float("inf"), float("inf"))
         t.last_sigma = sigma if np.isfinite(sigma) else t.last_sigma
         t.last_sigma_deg = sigma_deg if np.isfinite(sigma_deg) else t.last_sigma_deg
         claimed = sigma <= self.s.tracking.claim_sigma_m and sigma_deg <= self.s.tracking.claim_sigma_deg
@@ -132,7 +131,7 @@ class Localizer:
             self.dist_since_accept = 0.0
             self.frames_since_accept = 0
 
-    def _marginal_sigmas(self, k: int) -> tuple[float, float]:
+    def _marginal_sigmas(self, k: int, pose: np.ndarray) -> tuple[float, float]:
         """sqrt of the largest eigenvalue of the frame's marginal position covariance (m) and of its
         heading variance (deg; rotation about the map's up axis, the one place constraints leave
         loosest)."""
@@ -143,7 +142,7 @@ class Localizer:
             return float("inf"), float("inf")
         sig = float(np.sqrt(max(np.linalg.eigvalsh(cov[3:, 3:]).max(), 0.0)))
         # body-frame rotation covariance -> map frame; the up axis is the one off the ground plane
-        R = t.predicted(k)[:3, :3]
+        R = pose[:3, :3]
         up = 3 - t.axes[0] - t.axes[1]
         var_up = float(R[up] @ cov[:3, :3] @ R[up])
         return sig, float(np.degrees(np.sqrt(max(var_up, 0.0))))
@@ -197,16 +196,17 @@ class Localizer:
         self.positions.append(pos[-1])
         return pos
 
-    def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
-        """Frame k's match from its descriptor and the earlier frames' alone (no position input),
-        before the frame's odometry: the loop runs it beside the odometry. Changes no state."""
+    def _window(self, k: int, descriptor: np.ndarray, positions: np.ndarray | None) -> QueryWindow:
+        """The last ds frames' descriptors, frame k's (not stored yet) last."""
         lo = max(0, k - self.ds + 1)
-        window = QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), None, k)
-        return self.rec.query(window)
+        return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k)
 
-    def _recognize(self, k: int) -> PlaceMatch | None:
-        lo = max(0, k - self.ds + 1)
-        window = QueryWindow(np.stack(self.desc[lo : k + 1]), self._window_positions(lo, k), k)
+    def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
+        """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state."""
+        return self.rec.query(self._window(k, descriptor, None))
+
+    def _recognize(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
+        window = self._window(k, descriptor, self._window_positions(max(0, k - self.ds + 1), k))
         with self.clock("recognizer"):
             return self.rec.query(window)
 

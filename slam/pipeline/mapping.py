@@ -170,7 +170,8 @@ class MapBuilder:
         c, d = self.cfg.slam.odometry, self.cfg.slam.descriptor
         # chunks of the pass are kept (per fingerprint) so an interrupted pass resumes
         res = run_frame_pass(self.ds, c.source, c.params, make_descriptor(d.name, d.params),
-                             self.dir / "frames" / fp, self._p, "map: odometry + descriptors")
+                             self.dir / "frames" / fp, self._p, "map: odometry + descriptors",
+                             prefetch=self.cfg.session.prefetch_frames)
         res.chain.save(paths[0])
         report_health(odometry_health(res.chain.ok, res.chain.rel, c.source), f"map of {self.reference}")
         for path, arr in ((paths[1], res.descriptors), (paths[2], res.thumbnails), (paths[3], res.cloud)):

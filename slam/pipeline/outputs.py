@@ -112,10 +112,6 @@ def write_frames(path: Path, trace, ev) -> Path:
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def write_metrics(path: Path, metrics: dict) -> Path:
-    return atomic_write_json(path, metrics)
-
-
 KEY_METRICS = ("ate_rmse_m", "ate_rmse_odometry_only_m", "reloc_recall", "reloc_precision", "pr_auc",
                "time_to_first_reloc_frames", "frames", "seconds", "fps", "position_input", "odometry",
                "place_recognition", "descriptor", "ds")

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import queue
 import threading
-import time
 from typing import Iterator
+
+from slam.pipeline.timing import StageClock
 
 _END = object()
 
@@ -26,18 +27,15 @@ class Prefetch:
         self._q: queue.Queue = queue.Queue(maxsize=max(1, self.depth))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.read_seconds = 0.0  # the reader thread's own time per frame read (overlapped with the loop)
-        self.reads = 0
+        self.clock = StageClock()  # the reader thread's own time (overlapped with the loop); only it writes
 
     def _read(self) -> None:
         try:
             for k in range(self.start, self.frames):
                 if self._stop.is_set():
                     return
-                t0 = time.perf_counter()
-                item = self.dataset[k]
-                self.read_seconds += time.perf_counter() - t0
-                self.reads += 1
+                with self.clock("dataset read / render"):
+                    item = self.dataset[k]
                 if not self._put(item):
                     return
         except BaseException as exc:  # noqa: BLE001 - handed to the loop, raised there
@@ -71,11 +69,8 @@ class Prefetch:
             yield item
 
     def timing(self) -> dict[str, dict[str, float]]:
-        """The reader thread's time, as ``timing.StageClock.to_json`` writes it (empty at depth 0)."""
-        if self.reads == 0:
-            return {}
-        return {"dataset read / render": {"seconds": round(self.read_seconds, 3), "calls": self.reads,
-                                          "ms_per_call": round(1000 * self.read_seconds / self.reads, 2)}}
+        """The reader thread's time, as ``timing.StageClock.to_json`` (empty at depth 0)."""
+        return self.clock.to_json()
 
     def close(self) -> None:
         self._stop.set()

@@ -209,16 +209,15 @@ class MatchPolicy:
 
     # ------------------------------------------------------------------ tracking
     def _track_match(self, k: int, m: PlaceMatch, frame) -> Decision:
-        tr = self.s.tracking
-        d = float(np.linalg.norm(self.track.predicted(k)[:3, 3] - self.track.map_poses[m.ref_idx, :3, 3]))
-        gate = max(tr.gate_m, tr.gate_sigmas * self.track.last_sigma)
-        if d > gate:
+        tr, pred = self.s.tracking, self.track.predicted(k)
+        d = float(np.linalg.norm(pred[:3, 3] - self.track.map_poses[m.ref_idx, :3, 3]))
+        if d > self._gate_m():
             return self._contradicted(k, m, f"gated: {d:.1f} m from the estimate")
         # verify on the cadence, and whenever an unverified match would add nothing (none: always)
         every = 1 if tr.appearance_constraint == "none" else max(1, self.s.verification.every)
         due = self.stats.accepted % every == 0 or self.skip_appearance(k)
         verified = self._verify(frame, m.ref_idx) if due else None
-        if verified is not None and not self._agrees(k, m.ref_idx, verified):
+        if verified is not None and not self._agrees(pred, m.ref_idx, verified):
             verified = None  # a verified pose the estimate cannot be at: the geometry is wrong, not the place
         if not self._add_constraint(k, m.ref_idx, verified, m.score):
             return self._contradicted(k, m, "rejected by the chi2 gate")
@@ -245,22 +244,27 @@ class MatchPolicy:
             res = self.verifier.verify(frame, ref)
         if res is None or res.T_query_ref is None:
             return None
-        # the same route driven again: the two views are a lane apart at most, facing the same way
+        # plausible for the same place seen again: within the offset gate, turned at most as far as
+        # the reference turns over that travel (verification.max_angle_deg, from the data)
         T, v = res.T_query_ref, self.s.verification
         if np.linalg.norm(T[:3, 3]) > v.max_offset_m or np.degrees(rotation_angle(T)) > v.max_angle_deg:
             return None
         return T
 
-    def _agrees(self, k: int, r: int, T_q_r: np.ndarray) -> bool:
-        """Is the pose a verified recognizer match implies within gate_sigmas of the prediction (the
-        place gate in position; the verified and predicted heading sigmas combined in rotation)?
-        A wrong place can verify; a map place chosen by the prediction itself (on_unmatched) is not
-        held to it: there the verification is what corrects a prediction gone wrong in a gap."""
+    def _gate_m(self) -> float:
+        """How far from the prediction a match may be: gate_m, widened with the estimate's sigma."""
+        tr = self.s.tracking
+        return max(tr.gate_m, tr.gate_sigmas * self.track.last_sigma)
+
+    def _agrees(self, pred: np.ndarray, r: int, T_q_r: np.ndarray) -> bool:
+        """Is the pose a verified recognizer match implies within gate_sigmas of the prediction
+        ``pred`` (the place gate in position; the verified and predicted heading sigmas combined in
+        rotation)? A wrong place can verify; a map place chosen by the prediction itself
+        (on_unmatched) is not held to it: there the verification corrects a prediction gone wrong."""
         t, tr, v = self.track, self.s.tracking, self.s.verification
-        T = np.linalg.inv(t.predicted(k)) @ t.map_poses[r] @ np.linalg.inv(T_q_r)
+        T = np.linalg.inv(pred) @ t.map_poses[r] @ np.linalg.inv(T_q_r)
         gate_deg = tr.gate_sigmas * float(np.hypot(v.sigma_deg, t.last_sigma_deg))
-        return bool(np.linalg.norm(T[:3, 3]) <= max(tr.gate_m, tr.gate_sigmas * t.last_sigma)
-                    and np.degrees(rotation_angle(T)) <= gate_deg)
+        return bool(np.linalg.norm(T[:3, 3]) <= self._gate_m() and np.degrees(rotation_angle(T)) <= gate_deg)
 
     def _add_constraint(self, k: int, r: int, T_q_r: np.ndarray | None, score: float) -> bool:
         """Into the graph; False when the backend's chi2 gate rejects it."""

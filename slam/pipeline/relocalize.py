@@ -14,6 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slam.geometry import rotation_angle
+from slam.pipeline.track import State
+
 
 @dataclass(frozen=True)
 class AnchorFit:
@@ -97,8 +100,7 @@ def geometric_anchor(anchors: list[tuple[int, np.ndarray]], k: int, n: int, tran
     T_new = recent[-1][1]
     for _, T in recent[-n:-1]:
         D = np.linalg.inv(T_new) @ T
-        angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-        if np.linalg.norm(D[:3, 3]) > trans_m or angle > rot_deg:
+        if np.linalg.norm(D[:3, 3]) > trans_m or np.degrees(rotation_angle(D)) > rot_deg:
             return None
     return T_new
 
@@ -128,12 +130,11 @@ def gps_anchor(chain: np.ndarray, fixes: np.ndarray, up_in_body: np.ndarray, axe
     R0 = Rotation.align_vectors(up[None], u.mean(axis=0)[None])[0].as_matrix()  # level the chain
     x = chain[:, :3, 3] @ R0.T
     xc, yc = x[:, [a, b]] - x[:, [a, b]].mean(0), fixes[:, [a, b]] - fixes[:, [a, b]].mean(0)
-    H = xc.T @ yc  # 2-D Procrustes: the rotation about up
+    # 2-D Procrustes for the rotation about up, by hand: evo's Umeyama (fit_anchor) refuses the
+    # rank-1 covariance of a straight track, where the heading is still well defined
+    H = xc.T @ yc
     th = np.arctan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
-    c, s_ = np.cos(th), np.sin(th)
-    Rz = np.eye(3)
-    Rz[np.ix_([a, b], [a, b])] = [[c, -s_], [s_, c]]
-    R = Rz @ R0
+    R = plane_rotation(np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]]), axes) @ R0
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, fixes.mean(axis=0) - R @ chain[:, :3, 3].mean(axis=0)
     return T
@@ -147,8 +148,7 @@ class GpsJoin:
     def __init__(self, map_poses: np.ndarray, axes: tuple[int, int]) -> None:
         self.axes = axes
         self.up = body_up(map_poses, axes)
-        self.pending: list[int] = []  # frames of the current lost session with a fix
-        self.fixes: dict[int, np.ndarray] = {}
+        self.pending: list[tuple[int, np.ndarray]] = []  # (frame, fix position) of the current lost session
 
     def on_fix(self, k: int, fix, track, cfg) -> str | None:
         """Frame k's fix into ``track``; how the session was joined, or None."""
@@ -156,11 +156,10 @@ class GpsJoin:
 
         floor = cfg.slam.backend.gps_sigma_m
         track.add_gps(k, fix, floor)
-        if track.state.value == "tracking":
+        if track.state is State.tracking:
             return None
-        self.fixes[k] = np.asarray(fix.position, np.float64)
-        self.pending = [j for j in self.pending if track.in_session(j)] + [k]
-        T = gps_anchor(np.stack([track.local[j] for j in self.pending]), np.stack([self.fixes[j] for j in self.pending]),
+        self.pending = [(j, p) for j, p in self.pending if track.in_session(j)] + [(k, np.asarray(fix.position, np.float64))]
+        T = gps_anchor(np.stack([track.local[j] for j, _ in self.pending]), np.stack([p for _, p in self.pending]),
                        self.up, self.axes, floor)
         if T is None:
             return None

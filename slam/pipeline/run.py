@@ -80,16 +80,16 @@ def loop_threads(n: int | None):
 
 
 def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: ProgressFn | None, frames: int,
-             watch=None) -> LoopTrace:
+             watch=None, positions_abs=None) -> LoopTrace:
     """The per-frame loop over the first ``frames`` query frames (``localization.SessionLoop``);
-    ``watch(k, frame, outcome)`` is told each frame's outcome (the live viewer)."""
+    ``watch(k, frame, outcome)`` is told each frame's outcome (the live viewer); ``positions_abs``:
+    the recognizer's absolute position input (``session_info.query_positions``), or None."""
     from slam.pipeline.adapters import place_image
     from slam.pipeline.localization import Localizer, SessionLoop
     from slam.pipeline.odometry import OnlineOdometry
     from slam.pipeline.prefetch import Prefetch
     from slam.pipeline.verify import Verifier
 
-    pos_abs, _ = query_positions(cfg, query_ds)
     ref_ds = verifier = None
     v = cfg.session.verification
     if v.enabled:
@@ -98,7 +98,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             ref_ds = smap.open_reference(cfg)
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
-                    (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, pos_abs,
+                    (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, positions_abs,
                     query_fixes(cfg, smap.dir, query_ds, frames))
     loop = SessionLoop(loc, odo, descriptor, place_image, frames, cfg.session.parallel_recognizer)
     try:
@@ -135,7 +135,6 @@ class Session:
         self.data_root, self.progress, self.viewer = data_root, progress, viewer
         self.t_start = time.perf_counter()
         self.seconds: dict[str, float] = {}
-        self.stopped: dict[str, Any] | None = None  # {frame, error} when the loop could not go on
 
     def run(self) -> SessionResult:
         self.open()
@@ -172,13 +171,12 @@ class Session:
         if self.viewer is not None and self.viewer.enabled:  # the live rerun stream (slam.pipeline.viewer)
             self.recorder = SessionRecorder(self.viewer, self.smap, self.query_ds.rig, self.frames,
                                             f"{self.query} in {self.reference}")
+        positions_abs, self.position_input = query_positions(self.cfg, self.query_ds)
         t0 = time.perf_counter()
         trace = localize(self.query_ds, self.smap, self.cfg, make_descriptor(dc.name, dc.params), self.progress,
-                         self.frames, None if self.recorder is None else self.recorder.frame)
+                         self.frames, None if self.recorder is None else self.recorder.frame, positions_abs)
         self.seconds["localize"] = time.perf_counter() - t0
-        self.stopped = trace.stopped
-        if self.stopped is not None:
-            self.frames = len(trace.timestamps)  # evaluate and write what was processed
+        self.frames = len(trace.timestamps)  # all of them, unless the loop stopped (trace.stopped)
         return trace
 
     def evaluate(self, trace: LoopTrace) -> tuple[dict[str, Any], Any]:
@@ -197,7 +195,7 @@ class Session:
             "fps": round(self.frames / max(loc_s, 1e-9), 3),
             "map_seconds": round(self.seconds["map"], 3),
             "map_stages_run": self.mres.stages_run,
-            "position_input": query_positions(cfg, self.query_ds)[1],
+            "position_input": self.position_input,
             "odometry": cfg.slam.odometry.source,
             "place_recognition": cfg.slam.place_recognition.method,
             "descriptor": cfg.slam.descriptor.name,
@@ -207,7 +205,7 @@ class Session:
             "reference": self.reference,
             "map_dir": str(self.map_dir.resolve()),
             "stage_seconds": stage_seconds(self.mres, self.seconds["map"], trace, loc_s, self.seconds["evaluate"]),
-            "stopped": self.stopped,  # None, or {frame, error}: the session could not go on past that frame
+            "stopped": trace.stopped,  # None, or {frame, error}: the session could not go on past that frame
         })
         return metrics, ev
 
@@ -224,10 +222,10 @@ class Session:
         metrics["stage_seconds"]["session"]["write outputs"] = round(time.perf_counter() - t0, 3)
         metrics["total_seconds"] = round(time.perf_counter() - self.t_start, 3)
         files["metrics.json"] = atomic_write_json(run_dir / "metrics.json", metrics)  # last, once
-        if self.stopped is not None:
-            raise SessionStoppedError(f"{self.query}: the session stopped at frame {self.stopped['frame']} "
-                                      f"({self.stopped['error']}); the {self.frames} frames before are evaluated "
-                                      f"and written to {run_dir} (metrics.json 'stopped')")
+        if (stop := trace.stopped) is not None:
+            raise SessionStoppedError(f"{self.query}: the session stopped at frame {stop['frame']} ({stop['error']}); "
+                                      f"the {self.frames} frames before are evaluated and written to {run_dir} "
+                                      "(metrics.json 'stopped')")
         return SessionResult(run_dir, self.query, self.reference, self.map_dir, metrics, files)
 
 

@@ -38,10 +38,9 @@ def query_fixes(cfg: EffectiveConfig, map_dir: Path, query_ds, frames: int) -> d
     """The query's own GPS fixes by frame (of the first ``frames``) when the session fuses them
     (``session.tracking.query_gps``), else {}. Never on a map whose graph had no GPS factors: its
     frame is not the GPS's."""
-    import json
-
     from slam.errors import ConfigError
     from slam.pipeline.adapters import gps_by_frame
+    from slam.pipeline.stages import StageStore
 
     mode = cfg.session.tracking.query_gps
     if mode not in ("auto", "on", "off"):
@@ -49,8 +48,8 @@ def query_fixes(cfg: EffectiveConfig, map_dir: Path, query_ds, frames: int) -> d
     if mode == "off" or (mode == "auto" and cfg.slam.odometry.source != "gps"):
         return {}
     try:
-        anchored = int(json.loads((Path(map_dir) / "stages" / "graph.json").read_text()).get("gps", 0)) > 0
-    except (OSError, ValueError, TypeError):
+        anchored = int(StageStore(map_dir).info("graph").get("gps", 0)) > 0  # the graph stage's record
+    except (TypeError, ValueError):
         anchored = False
     if not anchored:
         log.warning("session.tracking.query_gps: the map's graph has no GPS factors, so the query's fixes are "

@@ -196,6 +196,8 @@ class SessionRecorder:
         """Frame k (``Frame``) and what the loop decided for it (``localization.FrameOutcome``)."""
         import rerun as rr
 
+        from slam.pipeline.adapters import body_from_camera
+
         rec, ts = self.rec, float(frame.timestamp)
         self.t0 = ts if self.t0 is None else self.t0
         rec.set_time("frame", sequence=k)
@@ -217,7 +219,7 @@ class SessionRecorder:
             rec.log("world/estimate/camera", rr.Clear(recursive=True))
         # 2. ground truth (displayed only)
         if self.T_map_gt is not None and frame.gt_pose is not None:
-            g = self.T_map_gt @ np.asarray(frame.gt_pose, np.float64) @ np.linalg.inv(self.T_body_cam)
+            g = self.T_map_gt @ body_from_camera(np.asarray(frame.gt_pose, np.float64), self.rig)
             self.gt[k] = g[:3, 3]
             _log_growing(rec, "world/ground_truth/path", self.gt, k, GT_RGB)
             if np.isfinite(self.gt[k]).all():

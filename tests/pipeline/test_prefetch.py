@@ -50,7 +50,7 @@ def test_early_stop_ends_the_reader():
             if f[0] == 3:
                 break
     assert ahead._thread is not None and not ahead._thread.is_alive()
-    assert ahead.reads < 20  # it stopped reading ahead (bounded queue), not at the end of the traversal
+    assert ahead.clock.calls["dataset read / render"] < 20  # it stopped reading ahead (bounded queue), not at the end of the traversal
 
 
 def test_a_start_index():

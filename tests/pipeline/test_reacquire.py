@@ -242,8 +242,8 @@ def test_a_verified_pose_the_estimate_cannot_be_at_is_not_a_verified_constraint(
     t.graph.update()
     p = MatchPolicy(cfg.session, t, 0.0)
     same = inverse(ref[4]) @ ref[5]  # T_q_r of the query at its predicted pose, matched to place 5
-    assert p._agrees(4, 5, same)
+    assert p._agrees(t.predicted(4), 5, same)
     turned = same @ from_rotvec([0, 0, np.radians(30)], [0, 0, 0])  # a 30 deg wrong PnP solution
-    assert not p._agrees(4, 5, turned)
+    assert not p._agrees(t.predicted(4), 5, turned)
     far = same @ from_rotvec([0, 0, 0], [20.0, 0, 0])  # 20 m off: beyond the place gate
-    assert not p._agrees(4, 5, far)
+    assert not p._agrees(t.predicted(4), 5, far)
