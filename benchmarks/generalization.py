@@ -154,11 +154,12 @@ def evaluate(top, ds: int, truth=None) -> dict:
 
 
 def recipe_params(method: str, spec: str, seed: int) -> dict:
-    """The recognizer keywords of a row: none beyond ``slam vpr``'s defaults (the seed of the
-    trained ones)."""
+    """The recognizer keywords of a row: ``slam vpr``'s defaults for the descriptor (and the seed
+    of the trained ones)."""
     from loop_closure.registry import recognizer_info
+    from slam.pipeline.recognition import default_params
 
-    return {"seed": seed} if recognizer_info(method).trained else {}
+    return {**default_params(method, spec), **({"seed": seed} if recognizer_info(method).trained else {})}
 
 
 def recipe(rec, augmented: np.ndarray | None) -> dict:
@@ -235,7 +236,7 @@ def run(args) -> list[dict]:
     from loop_closure.deepseqslam.augment import augmented_descriptors
     from loop_closure.descriptors import create_descriptor
     from loop_closure.registry import recognizer_info
-    from slam.vpr_run import default_augment
+    from slam.pipeline.recognition import default_augment
 
     cache = None if args.no_cache else Path(args.cache)
     rows = []

@@ -73,7 +73,8 @@ def run(args) -> list[dict]:
     from dataclasses import astuple
 
     from slam.positions import OdometryNoise, dataset_xy, make_positions
-    from slam.vpr_run import build_recognizer, default_augment, reference_augmentation
+    from slam.pipeline.recognition import default_augment
+    from slam.vpr_run import build_recognizer, reference_augmentation
 
     root = Path(args.data)
     ref, qry = open_sequence("nordland-summer", root), open_sequence("nordland-winter", root)

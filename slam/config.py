@@ -43,7 +43,7 @@ class PlaceRecognitionConfig:
 
 @dataclass
 class TrainingConfig:
-    epochs: int = 30
+    epochs: int | None = None  # None: the recognizer's own recipe (DeepSeqSLAM: imprinted, 0 epochs)
     lr: float = 1e-3
     batch_size: int = 64
     seed: int = 0

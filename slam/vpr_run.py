@@ -34,14 +34,12 @@ import numpy as np
 
 from slam.errors import ConfigError, DatasetError
 from loop_closure.registry import recipe, recognizers
+from slam.pipeline.recognition import default_augment, default_params
 
 log = logging.getLogger(__name__)
 
 METHODS = tuple(recognizers())  # loop_closure's registry: deepseqslam, seqslam, delta, diagonal, single
 SCORE_MATRIX_MAX_CELLS = 25_000_000  # above this the PNG shows the matches only (no (M, N) matrix)
-# Augmented reference copies for DeepSeqSLAM by descriptor kind: cheap for patchnorm and measured
-# +0.07 AUC at ds=2 on Nordland; ONNX on CPU is ~50 images/s, so none by default.
-DEFAULT_AUGMENT = {"patchnorm": 8}
 
 
 @dataclass
@@ -113,11 +111,6 @@ def _image(frame) -> np.ndarray:
     if name is None:
         raise DatasetError(f"frame {frame.index} carries no image")
     return frame.images[name]
-
-
-def default_augment(descriptor: str) -> int:
-    """Default number of augmented reference copies for a descriptor spec (e.g. 8 for patchnorm)."""
-    return DEFAULT_AUGMENT.get(descriptor.partition(":")[0], 0)
 
 
 def reference_augmentation(dataset, descriptor: str, descriptor_params: dict[str, Any] | None, n: int,
@@ -214,7 +207,7 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     d_q = traversal_descriptors(query, opts.query, opts, n_q, prog("query descriptors"))
     p_ref = _positions(opts.positions, ref, n_ref, opts.seed)
     p_q = _positions(opts.positions, query, n_q, opts.seed + 1)
-    params = dict(opts.params)
+    params = {**default_params(opts.method, opts.descriptor), **opts.params}
     fit_kw: dict[str, Any] = {}
     info = recognizer_info(opts.method)
     if info.augmented:

@@ -1,11 +1,14 @@
 """DeepSeqSLAM as a loop_closure.PlaceRecognizer: fit on a reference traversal, name places of
 query windows. Scores are softmax probabilities over the N reference places (rows sum to 1).
 
-Recipe (measured on Nordland summer->winter; see the report / benchmarks/nordland.py):
-1. descriptors centred on the reference mean, PCA-whitened to ``whiten`` dims (fitted on the
-   reference), L2-normalised x sqrt(K);
-2. the LSTM starts as a near-linear sequence embedder (``integrator_init``: open gates, rotation
-   recurrence), so a window's hidden state is ~ a sum of per-frame projections in rotated copies;
+Recipe (measured on every pair of benchmarks/generalization.py; Nordland in benchmarks/nordland.py):
+1. descriptors projected on ``whiten`` = hidden // ds principal axes of the reference (not centred:
+   ``center``), scaled by variance^(-whiten_power / 2) (1 whitens; 0 for CNN embeddings, see
+   ``slam.vpr_run.DEFAULT_PARAMS``), L2-normalised x sqrt(K);
+2. the LSTM starts as a near-linear sequence embedder (``integrator_init``: open gates; the
+   ``integrator_layout`` "slots" recurrence shifts the state by one frame's units per step), so a
+   window's hidden state is its ds projected frames side by side, and the cosine of two windows is
+   the diagonal sum of their frames' cosines (no cross terms; ``train.integrator_init``);
 3. the classifier is imprinted (``imprint``): row j = the mean normalised hidden state of reference
    window j over the real and the augmented copies of the reference images;
 4. optional cross-entropy epochs (Adam; soft targets, noise, jitter available) refine it. On one
@@ -71,7 +74,10 @@ class DeepSeqSLAMSettings:
     window_jitter: int = 0
     position_noise_m: float = 0.0
     position_scale_jitter: float = 0.0
-    whiten: int | str | None = "auto"  # PCA-whitening dims; None: off; auto: ~hidden/ds (see __init__)
+    whiten: int | str | None = "auto"  # PCA dims per frame; None: off; auto: hidden // ds - position dims
+    whiten_power: float = 1.0  # the PCA axes scaled by variance^(-power / 2): 1 whitens, 0 only projects
+    center: bool | None = None  # subtract the reference mean first; None: only without imprinting (_fit_features)
+    integrator_layout: str = "slots"  # train.integrator_init: slots | rotation
     forget_bias: float = 0.0
     integrator_init: float | None = None
     position_gain: float | None = None  # tanh units per km (absolute positions); None: by frame
@@ -112,10 +118,10 @@ class DeepSeqSLAM:
         # The season-robust recipe in every position mode: imprinted sequence-template start, no
         # gradient epochs (with absolute positions also the position steps, position_gain).
         if s.whiten == "auto":
-            # One hidden state holds ds superimposed frames, so fewer dims per frame for longer
-            # windows: k ~ hidden / ds as a power of two in 32..256. Measured on the full Nordland
-            # route, ds = 10: k 256 / 128 / 64 / 32 -> AUC 0.32 / 0.39 / 0.49 / 0.44; ds = 2 best at 256.
-            s.whiten = int(min(256, max(32, 2 ** round(np.log2(hidden / ds)))))
+            # One hidden state holds the ds frames side by side (integrator slots): each frame gets
+            # hidden // ds units, its PCA dims plus the position inputs. A power of two above that
+            # (the former rule: 128 at ds 5, 64 at ds 10 for 512 units) overlaps the frames.
+            s.whiten = max(1, hidden // ds - (2 if s.position_frame else 0))
         elif s.whiten is not None and (not isinstance(s.whiten, int) or s.whiten < 1):
             raise ValueError(f"whiten must be a positive int, 'auto' or None; got {s.whiten!r}")
         absolute = s.position_frame == "absolute"
@@ -132,6 +138,8 @@ class DeepSeqSLAM:
             s.motion_sigma_m = float(s.motion_sigma_m)
         if s.imprint is None:
             s.imprint = True
+        if s.center is None:  # the imprinted matcher compares uncentred cosines; a random start trains on centred inputs
+            s.center = not s.imprint
         if s.integrator_init is None:
             s.integrator_init = 0.3
         if s.epochs is None:
@@ -155,7 +163,10 @@ class DeepSeqSLAM:
         to unit variance per component. Whitening fitted on the reference alone flattens the few
         dominant appearance directions (illumination, season): single-frame recall@1 summer->winter
         on Nordland patchnorm goes 12% -> 23% (k = 512)."""
-        self.mean = d.mean(axis=0)
+        # Not centred by default: the mean of one reference traversal is its own places' mean; the
+        # diagonal match on centred projections lost to the uncentred ones in 28 of 30 cases (5
+        # pairs of benchmarks/generalization.py x patchnorm / MobileNet x ds 3, 5, 10).
+        self.mean = d.mean(axis=0) if self.settings.center else np.zeros(d.shape[1], np.float32)
         k = self.settings.whiten
         self.proj = None
         if k:
@@ -167,7 +178,7 @@ class DeepSeqSLAM:
 
             with threadpool_limits(1):
                 var, vecs = self._eig(x, k)
-            self.proj = (vecs / np.sqrt(var + 1e-6 * var[0])).astype(np.float32)
+            self.proj = (vecs * (var + 1e-6 * var[0]) ** (-0.5 * self.settings.whiten_power)).astype(np.float32)
 
     @staticmethod
     def _eig(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -405,6 +416,8 @@ class DeepSeqSLAM:
         s = dict(state["settings"])
         s["device"] = device
         s.setdefault("motion_sigma_m", 0.0)  # files from before the motion term were used without it
+        s.setdefault("center", True)  # files from before these settings: centred, rotation layout
+        s.setdefault("integrator_layout", "rotation")
         obj = cls(**s)
         obj.net = DeepSeqNet(ModelConfig(**state["model_config"])).to(device)
         obj.net.load_state_dict(state["model"])

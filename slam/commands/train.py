@@ -57,7 +57,7 @@ def register(app: typer.Typer) -> None:
             descriptor_params=dict(cfg.descriptor.params),
             ds=ds or pr.ds,
             positions=positions or pr.positions,
-            epochs=epochs or tr.epochs,
+            epochs=epochs or tr.epochs or TrainRequest.epochs,  # slam train always runs gradient epochs
             lr=lr or tr.lr,
             batch_size=batch_size or tr.batch_size,
             seed=tr.seed if seed is None else seed,

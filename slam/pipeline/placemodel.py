@@ -16,7 +16,7 @@ import numpy as np
 
 from slam.errors import ConfigError, MapError
 from slam.fileio import atomic_write_json
-from slam.pipeline.recognition import make_recognizer
+from slam.pipeline.recognition import default_params, make_recognizer
 from slam.pipeline.settings import EffectiveConfig
 from slam.pipeline.stages import ProgressFn
 from loop_closure.registry import recognizer_info
@@ -43,6 +43,7 @@ def deepseqslam_kwargs(cfg: EffectiveConfig) -> dict[str, Any]:
     pr, tr = cfg.slam.place_recognition, cfg.slam.training
     kw: dict[str, Any] = {"epochs": tr.epochs, "lr": tr.lr, "batch_size": tr.batch_size, "seed": tr.seed,
                           "device": tr.device, "position_frame": position_frame(pr.positions)}
+    kw.update(default_params(pr.method, cfg.slam.descriptor.name))  # the descriptor's defaults, as slam vpr
     kw.update(tr.params)
     kw.update(pr.params)
     return kw

@@ -29,7 +29,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         },
         "descriptor": {"params": {"width": 128, "height": 96, "patch": 8}},  # the night needs the finer thumbnail
         "place_recognition": {"method": "deepseqslam", "positions": "none",  # positions add nothing here
-                              "params": {"whiten": 256, "integrator_init": 0.1}},
+                              # the earlier recipe, kept: the library default (slots, uncentred) loses one night stretch
+                              "params": {"whiten": 256, "integrator_init": 0.1, "integrator_layout": "rotation",
+                                         "center": True}},
         "training": {"epochs": 0, "params": {"hidden": 2048}},  # imprinted; hidden >= ds x k
     },
     # Nordland: 3,576 places of 64x32 frames, ~240 m apart (docs/presets.md).

@@ -12,6 +12,28 @@ from slam.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
+# The defaults below follow from the descriptor's kind, the same for `slam vpr`, `slam run` and the
+# benchmarks (measured with benchmarks/generalization.py on every pair it has).
+# Augmented reference copies for DeepSeqSLAM: cheap for patchnorm and measured +0.07 AUC at ds=2 on
+# Nordland; ONNX on CPU is ~50 images/s, so none by default.
+DEFAULT_AUGMENT = {"patchnorm": 8}
+# Recognizer keywords. CNN embeddings are made to be compared by cosine as they are: whitened on one
+# reference traversal (MobileNet), the diagonal match lost to the plain projection on 4 of 5 pairs
+# (town seed 0 night the exception); pixel descriptors (patchnorm) gain from whitening wherever the
+# condition changes.
+DEFAULT_PARAMS = {"deepseqslam": {"onnx": {"whiten_power": 0.0}, "torchvision": {"whiten_power": 0.0}}}
+
+
+def default_params(method: str, descriptor: str) -> dict[str, Any]:
+    """Recognizer keywords that follow from the descriptor (e.g. no whitening of CNN embeddings)."""
+    return dict(DEFAULT_PARAMS.get(method, {}).get(descriptor.partition(":")[0], {}))
+
+
+def default_augment(descriptor: str) -> int:
+    """Default number of augmented reference copies for a descriptor spec (e.g. 8 for patchnorm)."""
+    return DEFAULT_AUGMENT.get(descriptor.partition(":")[0], 0)
+
+
 def recognizer_class(method: str):
     """The class of ``method`` from loop_closure's registry (imported on first use)."""
     from loop_closure.registry import recognizer_info
