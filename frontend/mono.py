@@ -1,7 +1,8 @@
 """Monocular visual odometry: essential matrix initialisation, triangulated map points, PnP tracking.
 
 1. Initialise: KLT-track corners from a reference frame until their median parallax exceeds
-   ``init_parallax_px``; cv2.findEssentialMat (RANSAC) + cv2.recoverPose give R and a unit t;
+   ``init_parallax_deg`` (an angle, so the test is the same at any resolution: 1.2 deg is 15 px at
+   KITTI's 707-px focal length, 3 px at the town's 147 px); cv2.findEssentialMat (RANSAC) + cv2.recoverPose give R and a unit t;
    the inliers are triangulated. The map's scale is that first baseline (= 1), or metric with
    ``scale_from="depth"`` (median ratio of the depth image to the triangulated depth at the
    reference frame) or ``scale_from="gps"`` (GPS displacement over the baseline; give
@@ -12,7 +13,10 @@
    corners are detected.
 Frames before initialisation report ok=False (motion not yet observable), and so does the
 initialising step unless it directly follows the reference frame. After a loss the map restarts
-at a new arbitrary scale (unless ``scale_from`` anchors it). Scale drifts and is
+with the scale carried over (``carry_scale``): the new baseline is given the length the last
+tracked speed would cover over the frames since the loss (a constant-velocity guess of the
+scale, as the steps in between are guesses), so the chain keeps one scale, up to drift, instead
+of a new arbitrary one per restart (unless ``scale_from`` anchors it). Scale drifts and is
 unobservable: evaluate with sim3. The information is PnP's (in map units) times
 ``information_scale``; without a metric scale source its translation part is in arbitrary units.
 """
@@ -34,14 +38,16 @@ log = logging.getLogger(__name__)
 
 
 class MonoOdometry:
-    """Params: the tracker's (see frontend.stereo.StereoOdometry) plus init_parallax_px (15),
-    min_triangulation_deg (1.0), scale_from (None | "depth" | "gps"), track_timestamps,
-    track_positions (for gps), image (which image to use: "left" or "rgb"; default: whichever exists)."""
+    """Params: the tracker's (see frontend.stereo.StereoOdometry) plus init_parallax_deg (1.2;
+    init_parallax_px overrides it in pixels), min_triangulation_deg (1.0), carry_scale (True),
+    scale_from (None | "depth" | "gps"), track_timestamps, track_positions (for gps), image (which
+    image to use: "left" or "rgb"; default: whichever exists)."""
 
     name = "mono"
 
-    def __init__(self, rig: StereoRig | None = None, init_parallax_px: float = 15.0, min_triangulation_deg: float = 1.0,
-                 scale_from: str | None = None, track_timestamps: np.ndarray | None = None,
+    def __init__(self, rig: StereoRig | None = None, init_parallax_deg: float = 1.2,
+                 init_parallax_px: float | None = None, min_triangulation_deg: float = 1.0,
+                 carry_scale: bool = True, scale_from: str | None = None, track_timestamps: np.ndarray | None = None,
                  track_positions: np.ndarray | None = None, image: str | None = None, **params: Any) -> None:
         if rig is None:
             raise ValueError("mono odometry needs the camera intrinsics (a rig with rig.left.K)")
@@ -54,7 +60,9 @@ class MonoOdometry:
         if rest:
             raise TypeError(f"mono odometry: unknown parameters {sorted(rest)}")
         self.K = rig.left.K.astype(np.float64)
-        self.init_parallax_px = init_parallax_px
+        f = float(np.sqrt(self.K[0, 0] * self.K[1, 1]))
+        self.init_parallax_px = init_parallax_px if init_parallax_px is not None else f * np.tan(np.radians(init_parallax_deg))
+        self.carry_scale = carry_scale
         self.min_tri_rad = np.radians(min_triangulation_deg)
         self.scale_from = scale_from
         self.gps_t = None if track_timestamps is None else np.asarray(track_timestamps, np.float64)
@@ -77,6 +85,10 @@ class MonoOdometry:
         self._ref_t = 0.0
         self._ref_depth: np.ndarray | None = None
         self._since_ref = 0
+        self._speed: float | None = None  # map units per frame at the last tracked step (carry_scale)
+        self._since_speed = 0  # frames since that step
+        self._guessed = np.eye(4)
+        self._scale_source = "baseline = 1"
 
     # -- helpers ------------------------------------------------------------------------------
     def _grey(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -100,6 +112,7 @@ class MonoOdometry:
         self._ref_t = t
         self._ref_depth = images.get("depth")
         self._since_ref = 0
+        self._guessed = np.eye(4)  # the guesses reported since this reference frame
 
     def _set_tracks(self, pts, birth, birth_T, xyz) -> None:
         self._pts, self._birth_px, self._birth_T, self._xyz = pts.astype(np.float32), birth.astype(np.float32), list(birth_T), xyz
@@ -135,6 +148,7 @@ class MonoOdometry:
     # -- the step -----------------------------------------------------------------------------
     def step(self, timestamp: float, images: Mapping[str, np.ndarray], points: np.ndarray | None = None) -> OdometryStep:
         grey = self._grey(images)
+        self._since_speed += 1
         if is_blank(grey, self.p.blank_min_mean, self.p.blank_min_std):
             self._prev = None
             return self._fail("dark or blank frame")
@@ -162,39 +176,40 @@ class MonoOdometry:
 
         parallax = np.median(np.linalg.norm(self._pts - self._birth_px, axis=1))
         if parallax < self.init_parallax_px:
-            return OdometryStep.failed(np.eye(4), f"initialising: parallax {parallax:.1f} px")
+            return self._wait(f"initialising: parallax {parallax:.1f} px")
         E, mask = cv2.findEssentialMat(self._birth_px, self._pts, self.K, cv2.RANSAC, 0.999, 1.0)
         if E is None or E.shape != (3, 3):
-            return OdometryStep.failed(np.eye(4), "initialising: no essential matrix")
+            return self._wait("initialising: no essential matrix")
         n, R, t, mask = cv2.recoverPose(E, self._birth_px, self._pts, self.K, mask=mask)
         if n < self.p.min_init_points:
-            return OdometryStep.failed(np.eye(4), f"initialising: only {n} points pass the cheirality check")
+            return self._wait(f"initialising: only {n} points pass the cheirality check")
         T_ref_curr = inverse_pose(pose_from_rt(R, t.ravel()))  # recoverPose gives T_curr_ref, |t| = 1
         inl = mask.ravel() > 0
         X, okx = self._triangulate(np.eye(4), T_ref_curr, self._birth_px, self._pts)
         okx &= inl
         if okx.sum() < self.p.min_init_points:
-            return OdometryStep.failed(np.eye(4), f"initialising: only {int(okx.sum())} points triangulate")
+            return self._wait(f"initialising: only {int(okx.sum())} points triangulate")
         scale = self._init_scale(timestamp, X[okx], okx)
         if scale is None:
-            return OdometryStep.failed(np.eye(4), "initialising: no metric scale from " + str(self.scale_from))
+            return self._wait("initialising: no metric scale from " + str(self.scale_from))
         T_ref_curr[:3, 3] *= scale
         self._xyz = np.where(okx[:, None], X * scale, np.nan)
         self._keep(okx)
         self._initialised = True
         self._failed_run = 0
         self._velocity = self._per_frame(T_ref_curr, self._since_ref)
+        self._speed, self._since_speed = float(np.linalg.norm(self._velocity[:3, 3])), 0
         self._T_w_prev = T_ref_curr
         from frontend.pnp import pose_information
 
         pc = (inverse_pose(T_ref_curr)[:3, :3] @ self._xyz.T).T + inverse_pose(T_ref_curr)[:3, 3]
         info = pose_information(pc, self.K, 1.0) * self.p.information_scale
         self._new_keyframe()
-        msg = f"initialised, scale {scale:.3f} ({self.scale_from or 'first baseline = 1'})"
+        msg = f"initialised, scale {scale:.3f} ({self.scale_from or self._scale_source})"
         if self._since_ref > 1:
-            # The frames in between were reported as identity guesses; this step carries the motion
-            # since the reference, not since the previous frame: a chain-consistent guess, not an edge.
-            return OdometryStep.failed(T_ref_curr, msg + f" over {self._since_ref} frames")
+            # The frames in between were reported as guesses; this step carries the motion since the
+            # reference less those guesses: a chain-consistent guess, not an edge.
+            return OdometryStep.failed(inverse_pose(self._guessed) @ T_ref_curr, msg + f" over {self._since_ref} frames")
         return OdometryStep(T_ref_curr, info, True, int(okx.sum()), True, msg)
 
     @staticmethod
@@ -207,8 +222,25 @@ class MonoOdometry:
         return pose_from_rt(Rotation.from_rotvec(Rotation.from_matrix(T[:3, :3]).as_rotvec() / frames).as_matrix(),
                             T[:3, 3] / frames)
 
+    def _wait(self, msg: str) -> OdometryStep:
+        """A frame of the initialisation: the constant-velocity guess once a speed is known (a
+        restart), identity before the first initialisation."""
+        g = self._guess() if self._carrying() else np.eye(4)
+        self._failed_run += 1
+        self._guessed = self._guessed @ g
+        return OdometryStep.failed(g, msg)
+
+    def _carrying(self) -> bool:
+        """Does a restart take the last tracked speed as its scale? Only shortly after tracking
+        (a constant-velocity guess over a long gap says nothing of the scale)."""
+        return self.carry_scale and self._speed is not None and self._since_speed <= 2 * self.p.max_guess_frames
+
     def _init_scale(self, timestamp: float, X: np.ndarray, okx: np.ndarray) -> float | None:
         if self.scale_from is None:
+            if self._carrying() and self._speed > 0:
+                self._scale_source = "carried from the last tracked speed"
+                return self._speed * self._since_ref
+            self._scale_source = "baseline = 1"
             return 1.0
         if self.scale_from == "gps":
             d = np.linalg.norm(self._gps_at(timestamp) - self._gps_at(self._ref_t))
@@ -241,6 +273,7 @@ class MonoOdometry:
         T_prev_curr = inverse_pose(self._T_w_prev) @ r.T_ref_curr
         self._T_w_prev = r.T_ref_curr
         self._velocity = T_prev_curr
+        self._speed, self._since_speed = float(np.linalg.norm(T_prev_curr[:3, 3])), 0
         self._failed_run = 0
         n = len(r.inliers)
         kf = n < self.p.kf_min_inliers

@@ -258,6 +258,10 @@ class MapBuilder:
             return model_dir
         aug = None
         copies = self.cfg.session.mapping.augment_copies
+        if copies is None:
+            from slam.pipeline.recognition import default_augment
+
+            copies = default_augment(self.cfg.slam.descriptor.name)
         from loop_closure.registry import recognizer_info
 
         if copies and recognizer_info(self.cfg.slam.place_recognition.method).augmented:

@@ -19,6 +19,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                 "consistency_window": 16,  # wrong matches come in confident, consistent runs of up to 13
                 "consistency_window_verified": 8,  # a verified match vouches for a shorter run
             },
+            "mapping": {"augment_copies": 0},  # each copy renders the reference again (+45 s cold)
             "loss": {"after_odometry_failures": 30},  # the growing sigmas, not a count, say when a gap is a loss
             "tracking": {
                 "claim_sigma_deg": 9.0,  # a gap in a corner is a heading error first

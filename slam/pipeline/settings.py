@@ -26,8 +26,9 @@ class MappingParams:
     loop_exclude_frames: int = 50  # ignore candidates this close in time (they are odometry's job)
     loop_min_score: float = 0.0  # minimum recognizer confidence for a loop candidate
     # photometrically augmented copies of the reference images DeepSeqSLAM is fitted with (each
-    # training window frame picks one of the copies; slam.vpr_run.reference_augmentation)
-    augment_copies: int = 0
+    # training window frame picks one of the copies; slam.vpr_run.reference_augmentation). None:
+    # the descriptor's default, as slam vpr (slam.pipeline.recognition.default_augment)
+    augment_copies: int | None = None
 
 
 @dataclass

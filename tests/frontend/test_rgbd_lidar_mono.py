@@ -115,3 +115,26 @@ def test_mono_black_frames_fail_then_reinitialise():
     # Re-initialising needs parallax (here 2 frames, reported not-ok), then tracking is back.
     assert any("initialised" in s.message for s in steps[12:15])
     assert all(s.ok for s in steps[15:])
+
+
+@pytest.mark.parametrize("carry", [True, False])
+def test_mono_restart_carries_the_scale(carry):
+    """After a loss (black frames) the new map takes the last tracked speed as its scale: the steps
+    after the restart have the length of the steps before it (relative to the truth), where a fresh
+    arbitrary scale (carry_scale=False) makes the first baseline 1."""
+    need(KITTI)
+    frames, gt = kitti_frames(KITTI, limit=30)
+    black = {"left": np.zeros_like(frames[0][1]["left"])}
+    seq = [(t, {"left": im["left"]}) for t, im in frames[:12]] + [(0.55 + 0.01 * k, black) for k in range(2)] + \
+          [(t, {"left": im["left"]}) for t, im in frames[12:]]
+    src = create_source("mono", kitti_rig(), carry_scale=carry)
+    steps = [src.step(t, im) for t, im in seq]
+    assert any("carried" in s.message for s in steps) == carry
+    truth = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1)  # gt step lengths, frames 0..29
+    est = [np.linalg.norm(s.T_prev_curr[:3, 3]) if s.ok else np.nan for s in steps]
+    before = np.nanmedian(np.array(est[1:12]) / truth[:11])
+    after = np.nanmedian(np.array(est[-10:]) / truth[-10:])
+    if carry:
+        assert 0.7 < after / before < 1.4, (before, after)
+    else:
+        assert not 0.7 < after / before < 1.4, (before, after)
