@@ -15,11 +15,13 @@ class PlaceMatch:
     query_idx: index of the query frame (the last frame of its window).
     ref_idx: index of the matched reference frame (place).
     score: confidence, higher is more confident (comparable within one method).
+    alternatives: the next-best places, best first (as many as the window asked for, less one).
     """
 
     query_idx: int
     ref_idx: int
     score: float
+    alternatives: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -30,11 +32,13 @@ class QueryWindow:
     positions: (ds, 2) float32 or None: the position input (its meaning is the caller's choice:
       GPS, odometry relative to the window start, map-frame estimate).
     query_idx: index of the newest frame.
+    candidates: how many places the caller wants ranked (the best one and its alternatives).
     """
 
     descriptors: np.ndarray
     positions: np.ndarray | None
     query_idx: int
+    candidates: int = 1
 
 
 @runtime_checkable
@@ -66,6 +70,12 @@ class Descriptor(Protocol):
     dim: int
 
     def compute(self, image: np.ndarray) -> np.ndarray: ...
+
+
+def ranked_match(window: QueryWindow, idx, confidence: float) -> PlaceMatch:
+    """The PlaceMatch of a query window from its ranked places ``idx`` (best first)."""
+    idx = [int(i) for i in np.asarray(idx).ravel()[: max(1, window.candidates)]]
+    return PlaceMatch(int(window.query_idx), idx[0], float(confidence), tuple(idx[1:]))
 
 
 def best_matches(scores: np.ndarray) -> list[PlaceMatch]:

@@ -20,7 +20,7 @@ import logging
 
 import numpy as np
 
-from loop_closure.base import PlaceMatch, QueryWindow
+from loop_closure.base import PlaceMatch, QueryWindow, ranked_match
 from loop_closure.matching import DEFAULT_BLOCK_ROWS, TopKMatches, collect_topk, row_blocks
 from loop_closure.single import SingleFrame
 
@@ -103,5 +103,7 @@ class DiagonalMatch(SingleFrame):
         a shorter window, at the start of a session, uses the frames it has)."""
         q = self._normalized_query(window.descriptors[-self.ds :])
         row = diagonal_means(q @ self._require_fit().T, self.ds, 0, (len(q) - 1, len(q)))[0]
-        j = int(np.argmax(row))
-        return PlaceMatch(window.query_idx, j, float(row[j]))
+        k = max(1, min(window.candidates, len(row)))
+        idx = np.argpartition(-row, k - 1)[:k] if k > 1 else np.array([int(np.argmax(row))])
+        idx = idx[np.argsort(-row[idx], kind="stable")]
+        return ranked_match(window, idx, float(row[idx[0]]))

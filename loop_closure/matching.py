@@ -230,10 +230,10 @@ class StreamingRecognizer:
 
     def query(self, window):
         """Match the newest frame of one window (its ds frames form the sequence)."""
-        from loop_closure.base import PlaceMatch
+        from loop_closure.base import ranked_match
 
-        top = self.match_topk(window.descriptors, k=1)
-        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
+        top = self.match_topk(window.descriptors, k=max(1, window.candidates))
+        return ranked_match(window, top.idx[-1], float(top.confidence[-1]))
 
     def _require_fit(self) -> np.ndarray:
         if self._ref is None:

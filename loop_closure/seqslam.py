@@ -228,10 +228,10 @@ class SeqSLAM(StreamingRecognizer):
 
     def query(self, window):
         """Match the newest frame of one window (its frames end there: a causal search)."""
-        from loop_closure.base import PlaceMatch
+        from loop_closure.base import ranked_match
 
-        top = self._topk(*self._diff_fn(window.descriptors), 1, trajectories(self.ds, self.params, "causal"))
-        return PlaceMatch(window.query_idx, int(top.idx[-1, 0]), float(top.confidence[-1]))
+        top = self._topk(*self._diff_fn(window.descriptors), max(1, window.candidates), trajectories(self.ds, self.params, "causal"))
+        return ranked_match(window, top.idx[-1], float(top.confidence[-1]))
 
     def _topk(self, m: int, n: int, diff_fn, k: int, offsets=None) -> TopKMatches:
         idx = scores = None

@@ -12,7 +12,7 @@ import logging
 
 import numpy as np
 
-from loop_closure.base import PlaceMatch, QueryWindow
+from loop_closure.base import PlaceMatch, QueryWindow, ranked_match
 from loop_closure.matching import (
     StreamingRecognizer,
     _as_2d,
@@ -86,5 +86,5 @@ class SingleFrame(StreamingRecognizer):
         return collect_topk(self._blocks(descriptors), len(descriptors), k)
 
     def query(self, window: QueryWindow) -> PlaceMatch:
-        top = self.match_topk(window.descriptors[-1:], k=1)
-        return PlaceMatch(window.query_idx, int(top.idx[0, 0]), float(top.confidence[0]))
+        top = self.match_topk(window.descriptors[-1:], k=max(1, window.candidates))
+        return ranked_match(window, top.idx[0], float(top.confidence[0]))

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from loop_closure.base import PlaceMatch, QueryWindow
+from loop_closure.base import PlaceMatch, QueryWindow, ranked_match
 from loop_closure.matching import TopKMatches
 from loop_closure.deepseqslam.motion import DEFAULT_MOTION_SIGMA_M, motion_logits  # noqa: F401 (re-exported)
 from loop_closure.deepseqslam.windows import window_shapes
@@ -365,13 +365,13 @@ class DeepSeqSLAM:
             p = None if p is None else np.concatenate([np.repeat(p[:1], pad, 0), p])
         d, p = d[-self.ds:], None if p is None else p[-self.ds:]
         if self.settings.position_frame == "relative":  # per-window position features: no stream
-            top = self._topk(d, p, 1, np.array([self.ds - 1]), full)
-            return PlaceMatch(int(window.query_idx), int(top.idx[0, 0]), float(top.confidence[0]))
+            top = self._topk(d, p, max(1, window.candidates), np.array([self.ds - 1]), full)
+            return ranked_match(window, top.idx[0], float(top.confidence[0]))
         p = self._check_positions(p, len(d), "query")
         raw = d.astype(np.float64) if p is None else np.concatenate([d.astype(np.float64), p], axis=1)
         h = self._inference().stream(self.ds).state(raw, self._gate_inputs)
-        idx, prob = self._head_search(h, 1)
-        return PlaceMatch(int(window.query_idx), int(idx[0, 0]), float(prob[0, 0]))
+        idx, prob = self._head_search(h, max(1, window.candidates))
+        return ranked_match(window, idx[0], float(prob[0, 0]))
 
     def _gate_inputs(self, raw: np.ndarray):
         """Gate pre-activations (n, 4H) torch of frames' raw inputs (n, D [+ 2 positions]): what

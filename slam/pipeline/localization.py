@@ -33,7 +33,7 @@ from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch, QueryWindow
 from slam.pipeline.adapters import planar_positions
 from slam.pipeline.outputs import PlaceMatchRecord
-from slam.pipeline.reacquire import MatchPolicy
+from slam.pipeline.reacquire import CANDIDATE_POOL, MatchPolicy
 from slam.pipeline.relocalize import GpsJoin
 from slam.pipeline.settings import EffectiveConfig, fallback_information
 from slam.pipeline.trace import FrameOutcome, LoopTrace
@@ -198,8 +198,8 @@ class Localizer:
 
     def _window(self, k: int, descriptor: np.ndarray, positions: np.ndarray | None) -> QueryWindow:
         """The last ds frames' descriptors, frame k's (not stored yet) last."""
-        lo = max(0, k - self.ds + 1)
-        return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k)
+        lo, pool = max(0, k - self.ds + 1), CANDIDATE_POOL * self.s.relocalization.verify_candidates
+        return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k, pool)
 
     def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
         """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,11 +26,13 @@ from slam.errors import ConfigError
 from slam.geometry import rotation_angle
 from slam.pipeline.relocalize import consistent_anchor, geometric_anchor
 from slam.pipeline.settings import SessionParams
+from slam.pipeline.trace import Decision, PolicyStats
 from slam.pipeline.track import State, Track
 
 log = logging.getLogger(__name__)
 
 VERIFIED_REFINES_FIT_DEG = 20.0  # a verified anchor replaces an agreeing fit's (within gate_m and this)
+CANDIDATE_POOL = 4  # ranked places asked of the recognizer per verify_candidates (room for the skipped neighbours)
 
 
 @dataclass
@@ -38,26 +40,6 @@ class _Candidate:
     k: int  # query frame
     ref: int  # matched place
     score: float
-
-
-@dataclass
-class Decision:
-    """What became of one match (or of the map-tracking try of a frame without one)."""
-
-    accepted: bool = False
-    verified: bool = False
-    reason: str = ""
-    relocalized: str | None = None  # how, when this match joined the session to the map
-
-
-@dataclass
-class PolicyStats:
-    accepted: int = 0  # constraints added (or agreeing appearance matches counted as evidence)
-    verified: int = 0
-    rejected: int = 0  # tracking matches the estimate contradicted
-    map_tracked: int = 0  # verified constraints on the map place nearest to the estimate
-    relocalizations: int = 0
-    events: list[str] = field(default_factory=list)
 
 
 class MatchPolicy:
@@ -156,6 +138,25 @@ class MatchPolicy:
                 out.append(c)
         return out
 
+    def _verified_alternative(self, frame, m: PlaceMatch) -> tuple[PlaceMatch, np.ndarray] | None:
+        """Lost, and the top-1 place did not verify: the next-best places the recognizer ranked,
+        each at least consistency_m from those tried (not the same view again), up to
+        ``relocalization.verify_candidates`` places in all; the first that verifies, as a match
+        with its pose. ORB-SLAM3 likewise checks several candidate keyframes."""
+        r_ = self.s.relocalization
+        P = self.track.map_poses[:, :3, 3]
+        tried = [m.ref_idx]
+        for r in m.alternatives:
+            if len(tried) >= r_.verify_candidates:
+                break
+            if min(np.linalg.norm(P[r] - P[t]) for t in tried) < r_.consistency_m:
+                continue
+            tried.append(r)
+            if (T := self._verify(frame, r)) is not None:
+                self.stats.verified_alternatives += 1
+                return PlaceMatch(m.query_idx, r, m.score), T
+        return None
+
     def _verified_anchor(self) -> tuple[np.ndarray, int] | None:
         """(T_map_chain, support) of the best recent verified match whose anchor at least
         ``consistency_window_verified`` recent matches agree with. Two independent cues: appearance
@@ -177,6 +178,9 @@ class MatchPolicy:
         fit = self._consistent(self.cands)
         Wv, G = r.consistency_window_verified, r.geometric_relocalization
         verified = self._verify(frame, m.ref_idx) if fit is not None or Wv > 0 or G > 0 else None
+        if verified is None and (fit is not None or Wv > 0 or G > 0) and (alt := self._verified_alternative(frame, m)):
+            m, verified = alt
+            self.cands[-1] = _Candidate(k, m.ref_idx, m.score)
         T_v = None
         if verified is not None:
             T_v = t.map_poses[m.ref_idx] @ np.linalg.inv(verified) @ np.linalg.inv(t.local[k])

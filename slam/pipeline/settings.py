@@ -46,6 +46,9 @@ class RelocalizationParams:
     # handheld camera's matches span centimetres, never the span an appearance fit needs.
     geometric_relocalization: int = 3
     geometric_agreement_deg: float = 5.0
+    # lost: a top-1 place that does not verify is followed by the next-best ones (at least
+    # consistency_m apart), this many places verified in all (1: the top-1 only)
+    verify_candidates: int = 3
     # a weak pose prior at the anchoring frame: position-only matches along a straight road leave
     # the roll about the road unobservable; this keeps the system well posed without pulling it
     anchor_prior_rot_sigma_rad: float = 0.3

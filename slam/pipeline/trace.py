@@ -51,3 +51,24 @@ class FrameOutcome:
     claimed: bool = False  # the system claims to be localized (tracking and confident)
     sigma_m: float = float("inf")  # marginal position sigma of the online pose
     sigma_deg: float = float("inf")  # marginal heading sigma of the online pose
+
+
+@dataclass
+class Decision:
+    """What became of one match (or of the map-tracking try of a frame without one)."""
+
+    accepted: bool = False
+    verified: bool = False
+    reason: str = ""
+    relocalized: str | None = None  # how, when this match joined the session to the map
+
+
+@dataclass
+class PolicyStats:
+    accepted: int = 0  # constraints added (or agreeing appearance matches counted as evidence)
+    verified: int = 0
+    rejected: int = 0  # tracking matches the estimate contradicted
+    map_tracked: int = 0  # verified constraints on the map place nearest to the estimate
+    verified_alternatives: int = 0  # lost: next-best places that verified where the top-1 did not
+    relocalizations: int = 0
+    events: list[str] = field(default_factory=list)

@@ -33,3 +33,32 @@ def test_the_application_lists_the_registry():
     assert type(make_recognizer("diagonal", 5)).__name__ == "DiagonalMatch"
     with pytest.raises(KeyError, match="choose from"):
         recognizer_info("nope")
+
+
+@pytest.mark.parametrize("positions", [None, "relative"])
+def test_every_recognizer_ranks_the_candidates_a_window_asks_for(positions):
+    """QueryWindow.candidates = 5: the match names the best place and 4 distinct alternatives,
+    in the order of the method's own score row (the row ``match`` gives for that frame)."""
+    rng = np.random.default_rng(1)
+    ref = rng.normal(size=(40, 16)).astype(np.float32)
+    pos = np.cumsum(np.ones((40, 2)), axis=0)
+    q = ref + 0.3 * rng.normal(size=ref.shape).astype(np.float32)
+    for name, info in recognizers().items():
+        if positions and not info.positions:
+            continue
+        params = {"hidden": 64, "epochs": 0, "whiten": 8} if info.trained else {}
+        if positions:
+            params["position_frame"] = positions
+        rec = create_recognizer(name, 4, **params)
+        rec.fit(ref, pos if positions else None)
+        p = pos[10:14] - pos[10] if positions else None
+        one = rec.query(QueryWindow(q[10:14], p, 13))
+        five = rec.query(QueryWindow(q[10:14], p, 13, candidates=5))
+        assert one.alternatives == () and five.ref_idx == one.ref_idx, name
+        ranked = (five.ref_idx, *five.alternatives)
+        assert len(ranked) == 5 and len(set(ranked)) == 5, (name, ranked)
+        # the whole-traversal score row of frame 13 ranks them alike (SeqSLAM's live query is a
+        # causal search, its match a centred one: not the same row)
+        if positions is None and name != "seqslam":
+            row = rec.match(q[:14])[13]
+            assert np.all(np.diff(row[list(ranked)]) <= 1e-5), (name, row[list(ranked)])

@@ -247,3 +247,40 @@ def test_a_verified_pose_the_estimate_cannot_be_at_is_not_a_verified_constraint(
     assert not p._agrees(t.predicted(4), 5, turned)
     far = same @ from_rotvec([0, 0, 0], [20.0, 0, 0])  # 20 m off: beyond the place gate
     assert not p._agrees(t.predicted(4), 5, far)
+
+
+class RankedAliases(AliasedRecognizer):
+    """The wrong run's top-1 as AliasedRecognizer, with the place next to it and the true place
+    ranked behind it (what a recognizer gives when it is confidently wrong)."""
+
+    def query(self, window):
+        m = super().query(window)
+        true = int(np.argmin(np.linalg.norm(self.ref[:, :2, 3] - self.gt[m.query_idx, :2, 3], axis=1)))
+        alts = (m.ref_idx + 1, true) if m.ref_idx != true else (true + 1, true + 2)
+        return PlaceMatch(m.query_idx, m.ref_idx, m.score, alts[: window.candidates - 1])
+
+
+@pytest.mark.parametrize("candidates", [1, 3])
+def test_lost_the_next_best_places_are_verified_when_the_top_one_is_not(candidates):
+    """verify_candidates: while lost, a top-1 that does not verify is followed by the next-best
+    places (the neighbour of the top-1 skipped: the same view again); the true place among them
+    verifies, and three such relocalize the session inside the wrong run, never on it."""
+    n = 120
+    ref, gt = route(n, 3.0), route(n, 3.0, lateral=1.0)
+    cfg = load_session_config(None, {"session": {"relocalization": {"consistency_window": 16,
+                                                                     "verify_candidates": candidates}}})
+    ver = TruthVerifier(ref, gt)
+    loc = Localizer(cfg, ref, RankedAliases(ref, gt), (0, 1), ver, _Frame)
+    info = np.diag([1e4] * 3 + [1e2] * 3)
+    online, claimed = np.full((n, 4, 4), np.nan), np.zeros(n, bool)
+    for k in range(n):
+        odo = OdometryStep(inverse(gt[k - 1]) @ gt[k], info, True) if k else None
+        out = loc.step(k, float(k), odo, np.zeros(4, np.float32), _Frame(k))
+        if out.state is State.tracking:
+            online[k], claimed[k] = out.pose, out.claimed
+    m = evaluate_relocalization(online, claimed, gt)
+    assert m.reloc_precision == 1.0
+    if candidates == 1:
+        assert loc.stats.verified_alternatives == 0 and m.time_to_first_reloc_frames >= WRONG_RUN
+    else:
+        assert loc.stats.verified_alternatives >= 3 and m.time_to_first_reloc_frames < 5
