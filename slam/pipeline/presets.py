@@ -47,10 +47,9 @@ PRESETS: dict[str, dict[str, Any]] = {
             # every season's fixes are the one summer track, which is also the ground truth: fused,
             # they would score the track, not the session's place recognition
             "tracking": {"gate_m": 1000.0, "claim_sigma_m": 250.0, "query_gps": "off"},
-            "mapping": {"augment_copies": 8},  # the recipe of benchmarks/nordland.py
         },
-        "place_recognition": {"method": "deepseqslam", "positions": "none", "params": {"whiten": "auto"}},
-        "training": {"epochs": 0, "lr": 2e-3, "batch_size": 256, "params": {"hidden": 512}},  # imprinted, 512 units
+        # the query's odometry is derived from the one summer track that is also the ground truth
+        "place_recognition": {"positions": "none"},
     },
 }
 

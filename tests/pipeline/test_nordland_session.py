@@ -1,9 +1,9 @@
 """Nordland winter localized in the summer map with GPS-derived odometry (real images); slow:
 the whole 728 km route, 3,576 frames per season.
 
-The preset's DeepSeqSLAM recipe (benchmarks/nordland.py RECIPE: 512 units, imprinted, 8 augmented
-reference copies) names the right place (+-20 frames) for about half of the winter frames (PR-AUC
-0.47 end to end). The odometry-only ATE is ~0 here: the GPS odometry of every season is derived
+The default DeepSeqSLAM recipe (512 units, slots window layout, imprinted, 8 augmented
+reference copies) names the right place (+-20 frames) for about 60 % of the winter frames (PR-AUC
+0.58 end to end). The odometry-only ATE is ~0 here: the GPS odometry of every season is derived
 from the one per-frame track that is also the ground truth, so it is not a baseline to beat; the
 session is scored on its place matches and relocalizations instead."""
 
