@@ -33,7 +33,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                               # the earlier recipe, kept: the library default (slots, uncentred) loses one night stretch
                               "params": {"whiten": 256, "integrator_init": 0.1, "integrator_layout": "rotation",
                                          "center": True}},
-        "training": {"epochs": 0, "params": {"hidden": 2048}},  # imprinted; hidden >= ds x k
+        "training": {"params": {"hidden": 2048}},  # hidden >= ds x k (imprinted, as by default)
     },
     # Nordland: 3,576 places of 64x32 frames, ~240 m apart (docs/presets.md).
     "nordland": {
