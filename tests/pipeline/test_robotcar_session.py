@@ -38,9 +38,14 @@ def session(tmp_path_factory):
     root = tmp_path_factory.mktemp("robotcar_moving")
     trav = write_robotcar_moving(root / "data" / "robotcar", day_frames=DAY_FRAMES)
     cfg = root / "cfg.yaml"
-    # no session.* keys: only the output root (keep the map out of ./results) and a shorter
-    # training than the default 30 epochs (10 reach train accuracy 1.0 on these 150 places)
-    cfg.write_text(f"output: {{root: {root / 'results'}}}\ntraining: {{epochs: 10}}\n")
+    # No session.* keys. The recognizer is pinned to the recipe these bounds were measured with
+    # (10 gradient epochs, rotation layout, centred, 64 dims; no augmented copies): this test is
+    # about the RobotCar formats end to end. The default imprinted recipe on this traversal: place
+    # PR-AUC 0.74 (0.36 pinned), but a consistently shifted run of matches relocalizes it 31 m off
+    # at frame 7 (reloc recall / precision 0.66 / 0.80 at 8.5 m / 10 deg): README, issue 13.
+    cfg.write_text(f"output: {{root: {root / 'results'}}}\ntraining: {{epochs: 10}}\n"
+                   "place_recognition: {params: {integrator_layout: rotation, center: true, whiten: 64}}\n"
+                   "session: {mapping: {augment_copies: 0}}\n")
     out = root / "out"
     rc = main(["run", "--sequence", "robotcar-night", "--data-root", str(root / "data"), "--output", str(out),
                "--quiet", "--odometry", "dataset", "--config", str(cfg)])
