@@ -2,9 +2,9 @@
 
 1. Initialise: KLT-track corners from a reference frame until their median parallax exceeds
    ``init_parallax_deg`` (an angle, so the test is the same at any resolution: 1.2 deg is 15 px at
-   KITTI's 707-px focal length, 3 px at the town's 147 px); cv2.findEssentialMat (RANSAC) + cv2.recoverPose give R and a unit t;
-   the inliers are triangulated. The map's scale is that first baseline (= 1), or metric with
-   ``scale_from="depth"`` (median ratio of the depth image to the triangulated depth at the
+   KITTI's 707-px focal length, 3 px at the town's 147 px); cv2.findEssentialMat (RANSAC) +
+   cv2.recoverPose give R and a unit t; the inliers are triangulated. The map's scale is that
+   first baseline (= 1), or metric with ``scale_from="depth"`` (median ratio of the depth image to the triangulated depth at the
    reference frame) or ``scale_from="gps"`` (GPS displacement over the baseline; give
    ``track_timestamps`` and ``track_positions`` (N, 3)).
 2. Track: KLT from the previous image, PnP RANSAC against the map points (frontend.pnp).
@@ -61,7 +61,8 @@ class MonoOdometry:
             raise TypeError(f"mono odometry: unknown parameters {sorted(rest)}")
         self.K = rig.left.K.astype(np.float64)
         f = float(np.sqrt(self.K[0, 0] * self.K[1, 1]))
-        self.init_parallax_px = init_parallax_px if init_parallax_px is not None else f * np.tan(np.radians(init_parallax_deg))
+        self.init_parallax_px = (init_parallax_px if init_parallax_px is not None
+                                 else f * np.tan(np.radians(init_parallax_deg)))
         self.carry_scale = carry_scale
         self.min_tri_rad = np.radians(min_triangulation_deg)
         self.scale_from = scale_from
