@@ -4,9 +4,9 @@
    ``init_parallax_deg`` (an angle, so the test is the same at any resolution: 1.2 deg is 15 px at
    KITTI's 707-px focal length, 3 px at the town's 147 px); cv2.findEssentialMat (RANSAC) +
    cv2.recoverPose give R and a unit t; the inliers are triangulated. The map's scale is that
-   first baseline (= 1), or metric with ``scale_from="depth"`` (median ratio of the depth image to the triangulated depth at the
-   reference frame) or ``scale_from="gps"`` (GPS displacement over the baseline; give
-   ``track_timestamps`` and ``track_positions`` (N, 3)).
+   first baseline (= 1), or metric with ``scale_from="depth"`` (median ratio of the depth image
+   to the triangulated depth at the reference frame) or ``scale_from="gps"`` (GPS displacement
+   over the baseline; give ``track_timestamps`` and ``track_positions`` (N, 3)).
 2. Track: KLT from the previous image, PnP RANSAC against the map points (frontend.pnp).
 3. Keyframe when inliers drop: corners born at the last keyframe that have no 3-D point yet are
    triangulated between their birth keyframe and now (parallax and reprojection checks), and new
