@@ -64,8 +64,7 @@ class Localizer:
         self.rec = recognizer
         self.ds = int(getattr(recognizer, "ds", cfg.slam.place_recognition.ds))
         self.positions_abs = positions_abs
-        s = getattr(recognizer, "settings", None)
-        self.uses_positions = s is not None and getattr(s, "position_frame", None) is not None
+        self.uses_positions = getattr(getattr(recognizer, "settings", None), "position_frame", None) is not None
         tr = self.s.tracking
         min_score = tr.min_score if tr.min_score is not None else cfg.slam.place_recognition.min_score
         self.policy = MatchPolicy(self.s, self.track, min_score, verifier, ref_frame, self.clock)
@@ -198,8 +197,9 @@ class Localizer:
 
     def _window(self, k: int, descriptor: np.ndarray, positions: np.ndarray | None) -> QueryWindow:
         """The last ds frames' descriptors, frame k's (not stored yet) last."""
-        lo, pool = max(0, k - self.ds + 1), CANDIDATE_POOL * self.s.relocalization.verify_candidates
-        return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k, pool)
+        lo, v = max(0, k - self.ds + 1), self.s.relocalization.verify_candidates
+        return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k,
+                           CANDIDATE_POOL * v if v > 1 else 1)
 
     def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
         """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state."""

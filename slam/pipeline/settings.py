@@ -47,8 +47,10 @@ class RelocalizationParams:
     geometric_relocalization: int = 3
     geometric_agreement_deg: float = 5.0
     # lost: a top-1 place that does not verify is followed by the next-best ones (at least
-    # consistency_m apart), this many places verified in all (1: the top-1 only)
-    verify_candidates: int = 3
+    # consistency_m apart), this many places verified in all (1: the top-1 only). Off by default:
+    # in the town at 3 it cost 55 more verifications (+18 % localize time) for one that verified,
+    # and on 7-Scenes (reversed) none of the next-best places verified (README)
+    verify_candidates: int = 1
     # a weak pose prior at the anchoring frame: position-only matches along a straight road leave
     # the roll about the road unobservable; this keeps the system well posed without pulling it
     anchor_prior_rot_sigma_rad: float = 0.3
