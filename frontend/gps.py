@@ -112,24 +112,26 @@ class GpsOdometry:
         """The interpolated fix at ``t``; None outside the track or inside a gap > max_gap_s."""
         if t < self.t[0] - 1e-6 or t > self.t[-1] + 1e-6:
             return None
-        j = int(np.clip(np.searchsorted(self.t, t), 1, len(self.t) - 1))
-        dt = self.t[j] - self.t[j - 1]
-        if dt > self.max_gap_s and min(t - self.t[j - 1], self.t[j] - t) > 1e-6:
+        j, a = self._bracket(t)
+        if self.t[j] - self.t[j - 1] > self.max_gap_s and min(t - self.t[j - 1], self.t[j] - t) > 1e-6:
             return None
-        a = float(np.clip((t - self.t[j - 1]) / dt, 0.0, 1.0))
         return PositionFix(t, (1 - a) * self.p[j - 1] + a * self.p[j], np.maximum(self.sigma[j - 1], self.sigma[j]))
 
     # ------------------------------------------------------------------ track geometry
+    def _bracket(self, t: float) -> tuple[int, float]:
+        """(j, a): ``t`` lies a share a (0..1) of the way from fix j - 1 to fix j."""
+        j = int(np.clip(np.searchsorted(self.t, t), 1, len(self.t) - 1))
+        return j, float(np.clip((t - self.t[j - 1]) / (self.t[j] - self.t[j - 1]), 0.0, 1.0))
+
     def _weights(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(fix indices (2,), weights (2,)): the interpolated position at ``t`` is  w @ p[idx]."""
-        j = int(np.clip(np.searchsorted(self.t, t), 1, len(self.t) - 1))
-        a = float(np.clip((t - self.t[j - 1]) / (self.t[j] - self.t[j - 1]), 0.0, 1.0))
+        j, a = self._bracket(t)
         return np.array([j - 1, j]), np.array([1.0 - a, a])
 
     def _fix_time(self, t: float) -> float:
         """``t`` in fix intervals: i + a between fix i and fix i + 1."""
-        j = int(np.clip(np.searchsorted(self.t, t), 1, len(self.t) - 1))
-        return j - 1 + float(np.clip((t - self.t[j - 1]) / (self.t[j] - self.t[j - 1]), 0.0, 1.0))
+        j, a = self._bracket(t)
+        return j - 1 + a
 
     def _piece(self, j: int) -> tuple[int, int]:
         """First and last fix of the gap-free piece of the track holding fix j."""
