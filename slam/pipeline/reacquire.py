@@ -143,18 +143,18 @@ class MatchPolicy:
         each at least consistency_m from those tried (not the same view again), up to
         ``relocalization.verify_candidates`` places in all; the first that verifies, as a match
         with its pose. ORB-SLAM3 likewise checks several candidate keyframes."""
-        r_ = self.s.relocalization
+        r = self.s.relocalization
         P = self.track.map_poses[:, :3, 3]
         tried = [m.ref_idx]
-        for r in m.alternatives:
-            if len(tried) >= r_.verify_candidates:
+        for ref in m.alternatives:
+            if len(tried) >= r.verify_candidates:
                 break
-            if min(np.linalg.norm(P[r] - P[t]) for t in tried) < r_.consistency_m:
+            if min(np.linalg.norm(P[ref] - P[j]) for j in tried) < r.consistency_m:
                 continue
-            tried.append(r)
-            if (T := self._verify(frame, r)) is not None:
+            tried.append(ref)
+            if (T := self._verify(frame, ref)) is not None:
                 self.stats.verified_alternatives += 1
-                return PlaceMatch(m.query_idx, r, m.score), T
+                return PlaceMatch(m.query_idx, ref, m.score), T
         return None
 
     def _verified_anchor(self) -> tuple[np.ndarray, int] | None:
@@ -177,8 +177,9 @@ class MatchPolicy:
         self.cands.append(_Candidate(k, m.ref_idx, m.score))
         fit = self._consistent(self.cands)
         Wv, G = r.consistency_window_verified, r.geometric_relocalization
-        verified = self._verify(frame, m.ref_idx) if fit is not None or Wv > 0 or G > 0 else None
-        if verified is None and (fit is not None or Wv > 0 or G > 0) and (alt := self._verified_alternative(frame, m)):
+        geometry = fit is not None or Wv > 0 or G > 0  # a verified pose can decide something
+        verified = self._verify(frame, m.ref_idx) if geometry else None
+        if verified is None and geometry and (alt := self._verified_alternative(frame, m)):
             m, verified = alt
             self.cands[-1] = _Candidate(k, m.ref_idx, m.score)
         T_v = None
@@ -198,9 +199,7 @@ class MatchPolicy:
             if best is None:
                 return Decision(reason="lost: waiting for consistent matches")
             T_anchor, how = best[0], f"a verified match and {best[1]} agreeing matches"
-        # a weak prior at the fit: a straight road leaves the roll about it unobservable
-        weak = information_from_sigmas(r.anchor_prior_rot_sigma_rad, r.anchor_prior_trans_sigma_m)
-        t.anchor(T_anchor, weak)
+        t.anchor(T_anchor)
         self.stats.relocalizations += 1
         self.stats.events.append(f"frame {k}: relocalized (session {t.session}, {how})")
         log.info("frame %d: relocalized in session %d (%s)", k, t.session, how)

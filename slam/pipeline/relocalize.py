@@ -152,8 +152,6 @@ class GpsJoin:
 
     def on_fix(self, k: int, fix, track, cfg) -> str | None:
         """Frame k's fix into ``track``; how the session was joined, or None."""
-        from frontend.base import information_from_sigmas
-
         floor = cfg.slam.backend.gps_sigma_m
         track.add_gps(k, fix, floor)
         if track.state is State.tracking:
@@ -163,7 +161,6 @@ class GpsJoin:
                        self.up, self.axes, floor)
         if T is None:
             return None
-        r = cfg.session.relocalization
-        track.anchor(T, information_from_sigmas(r.anchor_prior_rot_sigma_rad, r.anchor_prior_trans_sigma_m))
+        track.anchor(T)
         how, self.pending = f"{len(self.pending)} GPS fixes", []
         return how

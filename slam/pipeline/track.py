@@ -13,6 +13,7 @@ from enum import Enum
 import numpy as np
 
 from backend.types import NodeKey, PlaceConstraint, PoseGraphParams, RobustKernel
+from frontend.base import information_from_sigmas
 from slam.pipeline.settings import EffectiveConfig
 
 # iSAM2's prior on the fixed map places: the backend's default 1e-6 makes iSAM2 report an
@@ -46,6 +47,7 @@ class Track:
                                                   "place_gating": cfg.session.tracking.place_gating,
                                                   "anchor_min_votes": None, **extra}))
         self.backend = b
+        self.reloc = cfg.session.relocalization  # its anchor_prior_* (anchor)
         self.map_poses = np.asarray(map_poses, dtype=np.float64)
         self.axes = axes
         self.local: list[np.ndarray] = []
@@ -96,8 +98,13 @@ class Track:
         self.graph.add_odometry(NodeKey(self.session, k - 1), key, T, info + ODOMETRY_INFO_FLOOR)
 
     # ------------------------------------------------------------------ the policy's actions
-    def anchor(self, T_map_chain: np.ndarray, prior_info: np.ndarray) -> None:
-        """Join the current session to the map: ``T_map_chain`` maps the odometry chain into the map."""
+    def anchor(self, T_map_chain: np.ndarray, prior_info: np.ndarray | None = None) -> None:
+        """Join the current session to the map: ``T_map_chain`` maps the odometry chain into the map.
+        ``prior_info`` None: the weak prior of ``relocalization.anchor_prior_*`` (position-only
+        matches along a straight road leave the roll about it unobservable)."""
+        if prior_info is None:
+            r = self.reloc
+            prior_info = information_from_sigmas(r.anchor_prior_rot_sigma_rad, r.anchor_prior_trans_sigma_m)
         self.graph.anchor_session(self.session, T_map_chain @ self.session_origin, prior_info)
         self.state = State.tracking
 
