@@ -4,7 +4,7 @@ query windows. Scores are softmax probabilities over the N reference places (row
 Recipe (measured on every pair of benchmarks/generalization.py; Nordland in benchmarks/nordland.py):
 1. descriptors projected on ``whiten`` = hidden // ds principal axes of the reference (not centred:
    ``center``), scaled by variance^(-whiten_power / 2) (1 whitens; 0 for CNN embeddings, see
-   ``slam.vpr_run.DEFAULT_PARAMS``), L2-normalised x sqrt(K);
+   ``slam.pipeline.recognition.DEFAULT_PARAMS``), L2-normalised x sqrt(K);
 2. the LSTM starts as a near-linear sequence embedder (``integrator_init``: open gates; the
    ``integrator_layout`` "slots" recurrence shifts the state by one frame's units per step), so a
    window's hidden state is its ds projected frames side by side, and the cosine of two windows is

@@ -34,7 +34,6 @@ from slam.pipeline.trace import LoopTrace
 log = logging.getLogger(__name__)
 
 
-
 @dataclass
 class SessionResult:
     run_dir: Path

@@ -20,9 +20,11 @@ def query_positions(cfg: EffectiveConfig, query_ds) -> tuple[np.ndarray | None, 
     """Absolute position input for gt/gps modes, and the label recorded in metrics.json."""
     from slam.positions import make_positions, parse_mode
 
+    from loop_closure.registry import recognizer_info
+
     mode = cfg.slam.place_recognition.positions
     name, _ = parse_mode(mode)
-    if cfg.slam.place_recognition.method != "deepseqslam":
+    if not recognizer_info(cfg.slam.place_recognition.method).positions:
         return None, "none (the method uses no positions)"
     if name in ("gt", "gps"):
         pi = make_positions(mode, query_ds, seed=cfg.slam.training.seed + 1)
