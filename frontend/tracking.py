@@ -5,7 +5,8 @@ against the tracked pixels (seeded with a constant-velocity guess); LM refinemen
 outliers are dropped from the tracks. A new keyframe is made when too few inliers remain: its
 corners are re-detected and get fresh 3-D points from the subclass's depth (stereo or depth image).
 
-Failure policy: a dark/blank frame, too few tracks or a PnP with too few inliers gives
+Failure policy: a dark/blank frame, too few tracks or a PnP with too few inliers gives, unless
+the subclass measures the step another way (``_rescue``: the RGB-D source aligns its depth images),
 ``OdometryStep.failed`` with a constant-velocity guess (identity after ``max_guess_frames``) and
 zero information; the next usable frame re-initialises a keyframe (that step is not-ok too, since
 its motion relative to the lost frame is unknown) and tracking resumes from there.
@@ -14,6 +15,7 @@ its motion relative to the lost frame is unknown) and tracking resumes from ther
 from __future__ import annotations
 
 import logging
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -82,6 +84,11 @@ class PnpTracker:
         """(N, 2) pixels of the current frame -> (N, 3) points, (N,) depth sigma, (N,) ok."""
         raise NotImplementedError
 
+    def _rescue(self, guess: np.ndarray) -> OdometryStep | None:
+        """An ok step measured another way when the sparse PnP failed on this frame (None: none).
+        ``guess``: the constant-velocity T_prev_curr. The RGB-D source aligns the depth images."""
+        return None
+
     # -- state --------------------------------------------------------------------------------
     def reset(self) -> None:
         self._kf: _Keyframe | None = None
@@ -91,6 +98,10 @@ class PnpTracker:
         self._velocity = np.eye(4)
         self._failed_run = 0
         self._started = False
+        # Changes of the velocity between consecutive tracked steps (twists), the motion model's
+        # own spread on this data: what a rescued step is held to (``_rescued``).
+        self._accel: deque[np.ndarray] = deque(maxlen=100)
+        self._started_velocity = False
 
     def _guess(self) -> np.ndarray:
         return self._velocity.copy() if self._failed_run <= self.p.max_guess_frames else np.eye(4)
@@ -124,7 +135,8 @@ class PnpTracker:
             first = not self._started
             if not self._make_keyframe(grey, np.zeros((0, 2), np.float32)):
                 self._prev_grey = None
-                return self._fail("too few features with depth to initialise")
+                message = "too few features with depth to initialise"
+                return (self._rescued(message) if not first else None) or self._fail(message)
             self._prev_grey = grey
             self._started = True
             if first:
@@ -132,7 +144,7 @@ class PnpTracker:
                 return OdometryStep(np.eye(4), np.zeros((6, 6)), True, int(len(self._pts)), True, "initialised")
             # Re-initialised after a loss: the motion since the lost frame is unknown.
             self._velocity = self._guess()
-            step = self._fail("re-initialised after tracking loss")
+            step = self._rescued("re-initialised after tracking loss") or self._fail("re-initialised after tracking loss")
             step.keyframe = True
             return step
 
@@ -152,6 +164,9 @@ class PnpTracker:
         self._kf = _Keyframe(self._kf.points3d[keep], self._kf.depth_sigma[keep], self._kf.size)
         self._pts = tracked[keep]
         self._T_kf_prev = r.T_ref_curr
+        if self._failed_run == 0 and self._started_velocity:
+            self._accel.append(_twist(inverse_pose(self._velocity) @ T_prev_curr))
+        self._started_velocity = True
         self._velocity = T_prev_curr
         self._failed_run = 0
         self._prev_grey = grey
@@ -184,4 +199,33 @@ class PnpTracker:
             self._kf = None
         self._prev_grey = grey if self._kf is not None else None
         self._T_kf_prev = np.eye(4)
-        return self._fail(message)
+        return self._rescued(message) or self._fail(message)
+
+    def _rescued(self, message: str) -> OdometryStep | None:
+        """The subclass's other measurement of this step (``_rescue``), if any: an ok step, and the
+        constant velocity goes on from it. The keyframe was made at this frame already."""
+        # Held to the constant-velocity model: only right after a measured step (the guess is then
+        # that step, not a guess of guesses), and within 3 sigma per axis of the velocity changes
+        # seen between tracked steps. No model yet (fewer than 10 of them): no rescue.
+        if self._failed_run > 0 or len(self._accel) < 10:
+            return None
+        guess = self._velocity
+        step = self._rescue(guess)
+        if step is None:
+            return None
+        sigma = np.sqrt(np.mean(np.square(self._accel), axis=0)) + 1e-9
+        z = np.abs(_twist(inverse_pose(guess) @ step.T_prev_curr)) / sigma
+        if z.max() > 3.0:
+            log.debug("%s: rescue rejected, %.1f sigma from the constant-velocity guess", self.name, z.max())
+            return None
+        self._velocity = step.T_prev_curr
+        self._failed_run = 0
+        step.message = f"{step.message} (sparse: {message})"
+        return step
+
+
+def _twist(T: np.ndarray) -> np.ndarray:
+    """(6,) rotation vector and translation of a small motion T (rot first, as the information)."""
+    from scipy.spatial.transform import Rotation
+
+    return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])

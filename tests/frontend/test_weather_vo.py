@@ -40,3 +40,35 @@ def test_stereo_vo_rides_through_weather(condition):
     assert np.mean(ok) >= 0.9, f"{condition}: tracked {sum(ok)} of {len(ok)} steps"
     # the particles do not drag the estimate: steps are right to a fraction of their length
     assert np.median(err) < 0.25 * np.median(length), (np.median(err), np.median(length))
+
+
+def test_rgbd_vo_measures_from_depth_where_snow_breaks_the_corners():
+    """Snow flakes are corners whose depth is the scene behind them: the sparse PnP fails on a
+    third of the steps at the session's size. The dense RGB-D fallback (frontend.rgbd) measures
+    those steps from the depth images, held to the constant-velocity model's own spread."""
+    from frontend.rgbd import RgbdOdometry
+    from slam.datasets.registry import open_sequence
+
+    n = 60
+    ds = open_sequence("synthetic-snow", width=256, height=192, frames=n, lidar=False)
+    frames = [ds[i] for i in range(n)]
+    result = {}
+    for fallback in (False, True):
+        vo = RgbdOdometry(ds.rig, dense_fallback=fallback)
+        ok, dense_err = [], []
+        for prev, f in zip([None] + frames[:-1], frames):
+            s = vo.step(f.timestamp, f.images)
+            if prev is None:
+                continue
+            ok.append(s.ok)
+            if s.message.startswith("dense RGB-D"):
+                T_gt = inverse_pose(prev.gt_pose) @ f.gt_pose
+                dense_err.append(np.linalg.norm(T_gt[:3, 3] - s.T_prev_curr[:3, 3]))
+        result[fallback] = (np.mean(ok), dense_err)
+    sparse_share, none = result[False]
+    share, dense_err = result[True]
+    assert not none
+    # measured: 41 of 59 steps without the fallback, 58 of 59 with it (17 dense steps, <= 0.28 m
+    # off on ~2.8 m steps)
+    assert sparse_share < 0.8 and share >= 0.95, (sparse_share, share)
+    assert len(dense_err) >= 10 and max(dense_err) < 0.5, dense_err
