@@ -72,3 +72,29 @@ def test_rgbd_vo_measures_from_depth_where_snow_breaks_the_corners():
     # off on ~2.8 m steps)
     assert sparse_share < 0.8 and share >= 0.95, (sparse_share, share)
     assert len(dense_err) >= 10 and max(dense_err) < 0.5, dense_err
+
+
+def test_rgbd_dense_fallback_does_not_run_away_where_the_scene_has_no_structure():
+    """The day's frames 379-400: a ground plane and sky, the sparse PnP lost on every step. Before
+    the motion-model gate, one dense step 5 m off became the next guess and the steps grew to 40 m
+    (the map's path doubled). Now a rescue is held to the velocity changes seen on this sequence:
+    the stretch stays constant-velocity guesses, and the path stays the true one's length."""
+    from frontend.rgbd import RgbdOdometry
+    from slam.datasets.registry import open_sequence
+
+    ds = open_sequence("synthetic-day", width=256, height=192, lidar=False)
+    vo = RgbdOdometry(ds.rig)
+    prev, est, true, dense_err = None, 0.0, 0.0, []
+    for i in range(360, 402):
+        f = ds[i]
+        s = vo.step(f.timestamp, f.images)
+        if prev is not None:
+            T_gt = inverse_pose(prev) @ f.gt_pose
+            est += np.linalg.norm(s.T_prev_curr[:3, 3])
+            true += np.linalg.norm(T_gt[:3, 3])
+            if s.message.startswith("dense RGB-D"):
+                dense_err.append(np.linalg.norm(T_gt[:3, 3] - s.T_prev_curr[:3, 3]))
+        prev = f.gt_pose
+    # measured: 2 dense steps (0.08, 0.26 m off), path 87 m against 94 m
+    assert dense_err and max(dense_err) < 0.5, dense_err
+    assert 0.8 < est / true < 1.2, (est, true)
