@@ -62,6 +62,8 @@ class StereoRig:
     translation of +baseline along x).
     T_body_left: (4, 4) pose of the left camera in the vehicle body frame (identity if unknown).
     depth_scale: depth image units per metre (1000 for 16-bit millimetres), when depth exists.
+    depth_registered: whether the depth image is registered to the left (colour) camera, a fact of
+      the dataset (TUM, the generated town: yes; 7-Scenes: no, its depth camera is a few pixels off).
     """
 
     left: CameraModel
@@ -70,6 +72,7 @@ class StereoRig:
     T_body_left: np.ndarray = field(default_factory=lambda: np.eye(4))
     depth_scale: float = 1.0
     rectified: bool = True
+    depth_registered: bool = True
 
     @property
     def baseline(self) -> float:

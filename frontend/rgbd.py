@@ -43,9 +43,12 @@ class RgbdOdometry(PnpTracker):
                  dense_information_scale: float = 4e-5, **params: Any) -> None:
         if rig is None:
             raise ValueError("rgbd odometry needs a rig with the colour camera's intrinsics (rig.left.K)")
-        # Calibrated on 7-Scenes ground truth (per-step chi2 of the errors vs GT: mean ~6 at 0.001):
-        # the depth is not registered to the colour camera, so the PnP model is ~1000x optimistic.
-        params.setdefault("information_scale", 0.001)
+        # Registered depth (rig.depth_registered, a fact of the dataset): the PnP tracker's own
+        # scale, 0.01, calibrated on KITTI stereo (see frontend.tracking). Unregistered depth:
+        # 0.001, calibrated on 7-Scenes ground truth (per-step chi2 of the errors: mean ~6), where
+        # the depth camera is a few pixels off the colour one and the PnP model ~1000x optimistic.
+        # On the town's registered depth the 0.001 was ~100x under-confident (mean chi2 0.05).
+        params.setdefault("information_scale", 0.01 if rig.depth_registered else 0.001)
         tp, rest = split_params(dict(params))
         if rest:
             raise TypeError(f"rgbd odometry: unknown parameters {sorted(rest)}")

@@ -110,7 +110,7 @@ class SevenScenesDataset(FileDataset):
             poses.append(_read_pose(root / f"{stem}.pose.txt"))
         cam = CameraModel(np.asarray(K, dtype=np.float64), WIDTH, HEIGHT)
         self.root = root
-        super().__init__(name, condition, records, StereoRig(cam, None, depth_scale=1.0), on_bad_frame,
+        super().__init__(name, condition, records, StereoRig(cam, None, depth_scale=1.0, depth_registered=False), on_bad_frame,
                          poses if any(p is not None for p in poses) else None)
 
     def _load_images(self, rec: FrameRecord) -> dict[str, np.ndarray]:

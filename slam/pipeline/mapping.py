@@ -48,8 +48,9 @@ MAP_META = "session_map.json"
 MAP_STAGES: tuple[StageSpec, ...] = (
     # 2: PnP RANSAC capped at 2000 iterations (was 100); 5: back to one source for the whole pass
     # (3-4, a fresh source per chunk, broke the Nordland session, see framepass.run_frame_pass); 6: GPS
-    # steps of the rig's camera, heading from a centred line fit, share-of-interval information
-    StageSpec("frames", 6, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
+    # steps of the rig's camera, heading from a centred line fit, share-of-interval information; 7:
+    # RGB-D's dense fallback and its information scale by rig.depth_registered
+    StageSpec("frames", 7, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
     StageSpec("scale", 4, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
     StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",

@@ -51,7 +51,7 @@ def kitti_frames(root: Path = KITTI, step: int = 1, limit: int | None = None):
 
 def seven_rig(root: Path = SEVEN) -> StereoRig:
     K = np.loadtxt(root / "camera-intrinsics.txt")
-    return StereoRig(CameraModel(K, 640, 480), depth_scale=1000.0)
+    return StereoRig(CameraModel(K, 640, 480), depth_scale=1000.0, depth_registered=False)  # a fact of 7-Scenes
 
 
 def seven_frames(root: Path = SEVEN, step: int = 1, limit: int | None = None):

@@ -138,3 +138,30 @@ def test_mono_restart_carries_the_scale(carry):
         assert 0.7 < after / before < 1.4, (before, after)
     else:
         assert not 0.7 < after / before < 1.4, (before, after)
+
+
+def test_rgbd_information_follows_whether_the_depth_is_registered():
+    """The information scale is a fact of the data, not a tuning: registered depth (the town, TUM)
+    gets the PnP tracker's KITTI-calibrated 0.01, unregistered depth (7-Scenes) the 7-Scenes-
+    calibrated 0.001; the same step, ten times the information."""
+    from dataclasses import replace
+
+    from slam.datasets.registry import open_sequence
+
+    ds = open_sequence("synthetic-day", width=256, height=192, frames=12, lidar=False)
+    assert ds.rig.depth_registered
+    frames = [ds[i] for i in range(12)]
+    info = {}
+    for registered in (True, False):
+        src = create_source("rgbd", replace(ds.rig, depth_registered=registered))
+        steps = [src.step(f.timestamp, f.images) for f in frames]
+        assert all(s.ok for s in steps)
+        info[registered] = steps[-1].information
+    np.testing.assert_allclose(info[True], 10.0 * info[False], rtol=1e-9)
+
+
+def test_sevenscenes_states_its_depth_is_not_registered():
+    need(SEVEN)
+    from slam.datasets.registry import open_sequence
+
+    assert not open_sequence(f"7scenes:{SEVEN}").rig.depth_registered
