@@ -64,6 +64,10 @@ class RgbdOdometry(PnpTracker):
         self.dense_information_scale = dense_information_scale
         super().__init__(rig.left.K, tp)
 
+    @property
+    def rescues(self) -> bool:  # type: ignore[override]
+        return self.dense_fallback
+
     def reset(self) -> None:
         super().reset()
         self._frames: list[tuple[np.ndarray, np.ndarray]] = []  # the last two (grey, depth), oldest first

@@ -70,6 +70,9 @@ class PnpTracker:
     """Base class: subclasses provide ``_prepare(images) -> grey`` and ``_depth(pts) -> (xyz, sigma, ok)``."""
 
     name = "pnp"
+    # Does ``_rescue`` measure anything? Only then is the motion model's spread collected (a
+    # rotation vector per tracked step, on the hot path of every source otherwise).
+    rescues = False
 
     def __init__(self, K: np.ndarray, params: TrackingParams) -> None:
         self.K = np.asarray(K, np.float64)
@@ -136,7 +139,7 @@ class PnpTracker:
             if not self._make_keyframe(grey, np.zeros((0, 2), np.float32)):
                 self._prev_grey = None
                 message = "too few features with depth to initialise"
-                return (self._rescued(message) if not first else None) or self._fail(message)
+                return self._rescued(message) or self._fail(message)  # first frame: no model, no rescue
             self._prev_grey = grey
             self._started = True
             if first:
@@ -144,7 +147,8 @@ class PnpTracker:
                 return OdometryStep(np.eye(4), np.zeros((6, 6)), True, int(len(self._pts)), True, "initialised")
             # Re-initialised after a loss: the motion since the lost frame is unknown.
             self._velocity = self._guess()
-            step = self._rescued("re-initialised after tracking loss") or self._fail("re-initialised after tracking loss")
+            message = "re-initialised after tracking loss"
+            step = self._rescued(message) or self._fail(message)
             step.keyframe = True
             return step
 
@@ -164,7 +168,7 @@ class PnpTracker:
         self._kf = _Keyframe(self._kf.points3d[keep], self._kf.depth_sigma[keep], self._kf.size)
         self._pts = tracked[keep]
         self._T_kf_prev = r.T_ref_curr
-        if self._failed_run == 0 and self._started_velocity:
+        if self.rescues and self._failed_run == 0 and self._started_velocity:
             self._accel.append(_twist(inverse_pose(self._velocity) @ T_prev_curr))
         self._started_velocity = True
         self._velocity = T_prev_curr
@@ -226,6 +230,6 @@ class PnpTracker:
 
 def _twist(T: np.ndarray) -> np.ndarray:
     """(6,) rotation vector and translation of a small motion T (rot first, as the information)."""
-    from scipy.spatial.transform import Rotation
+    import cv2
 
-    return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
+    return np.concatenate([cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0].ravel(), T[:3, 3]])
