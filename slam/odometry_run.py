@@ -36,6 +36,12 @@ log = logging.getLogger(__name__)
 MONOCULAR_SOURCES = {"mono", "colmap"}  # scale unobservable: evaluate with sim3
 
 
+def scale_free(source_name: str, params: dict[str, Any] | None = None) -> bool:
+    """Are the source's steps in arbitrary units? A monocular source without a metric
+    ``scale_from`` (mono's depth / gps options)."""
+    return source_name in MONOCULAR_SOURCES and not (params or {}).get("scale_from")
+
+
 @dataclass
 class OdometryResult:
     """trajectory: (N,) poses T_world_body with world = the first frame's body; steps: per frame."""

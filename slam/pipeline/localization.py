@@ -32,6 +32,7 @@ from backend.types import NodeKey
 from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch, QueryWindow
 from slam.pipeline.adapters import planar_positions
+from slam.pipeline.metric_scale import OnlineScale
 from slam.pipeline.outputs import PlaceMatchRecord
 from slam.pipeline.reacquire import CANDIDATE_POOL, MatchPolicy
 from slam.pipeline.relocalize import GpsJoin
@@ -76,6 +77,7 @@ class Localizer:
         self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
         self.gps = dict(gps or {})  # frame -> the query's own GpsFix (map-frame positions), or none
         self.gps_join = GpsJoin(self.track.map_poses, axes)
+        self.metric = OnlineScale.for_session(cfg, self.gps)
         self.track.new_session()
 
     local = property(lambda self: self.track.local, doc="T_chain_k of every frame (Track.local)")
@@ -148,20 +150,18 @@ class Localizer:
 
     def _add_odometry(self, k: int, odo: OdometryStep | None) -> None:
         if odo is None:
-            self.track.add_first()
-            return
-        T = np.asarray(odo.T_prev_curr, dtype=np.float64)
+            return self.track.add_first()
+        T, self.frames_since_accept = np.asarray(odo.T_prev_curr, dtype=np.float64), self.frames_since_accept + 1
         self.odo_failures = 0 if odo.ok else self.odo_failures + 1
-        self.frames_since_accept += 1
-        n_fail = self.s.loss.after_odometry_failures
         # odometry gaps bridged by accepted place matches are not a loss: the map holds the pose
-        if self.odo_failures >= n_fail and self.frames_since_accept >= n_fail and self.track.state is State.tracking:
+        n = self.s.loss.after_odometry_failures
+        if self.odo_failures >= n and self.frames_since_accept >= n and self.track.state is State.tracking:
             self._lose(k, f"{self.odo_failures} odometry failures in a row")
-        self.dist_since_accept += float(np.linalg.norm(T[:3, 3]))
         info = np.asarray(odo.information, dtype=np.float64) if odo.ok else np.zeros((6, 6))
-        if not np.any(info):
-            info = fallback_information(self.s, self.odo_failures)
-        self.track.add_odometry(k, T, info)
+        if self.metric is not None:  # a scale-free source: in metres by the session's GPS (a gap until known)
+            T, info = self.metric.step(k, T, info) or (T, np.zeros((6, 6)))
+        self.dist_since_accept += float(np.linalg.norm(T[:3, 3]))
+        self.track.add_odometry(k, T, info if np.any(info) else fallback_information(self.s, max(1, self.odo_failures)))
 
     def _add_gps(self, k: int) -> None:
         """The frame's own fix: a factor of the session, and while lost the evidence ``GpsJoin``

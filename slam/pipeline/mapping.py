@@ -52,11 +52,12 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # RGB-D's dense fallback and its information scale by rig.depth_registered
     StageSpec("frames", 7, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
-    StageSpec("scale", 4, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
-    StageSpec("loops", 1, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
+    # scale 5, loops 2, graph 3: a scale-free (mono) chain is put in metres by the GPS first
+    StageSpec("scale", 5, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
+    StageSpec("loops", 2, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     # graph v2: failed steps never surer than the first guess
-    StageSpec("graph", 2, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
+    StageSpec("graph", 3, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
                            "session.loss.fallback_gap_rot_rad", "session.loss.fallback_gap_trans_m",
                            "session.verification.sigma_m", "session.verification.sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
@@ -186,6 +187,32 @@ class MapBuilder:
         self.ran.append("frames")
         return res.chain, res.descriptors
 
+    def metric(self, chain: OdometryChain) -> OdometryChain:
+        """A scale-free source's chain (mono) in metres, each step at the scale the GPS fixes
+        around it give (``metric_scale``); any other chain unchanged."""
+        from slam.odometry_run import scale_free
+        from slam.pipeline.metric_scale import scaled_step, window_scales
+
+        c = self.cfg.slam.odometry
+        if not scale_free(c.source, c.params):
+            return chain
+        fixes = gps_by_frame(self.ds)
+        fixes = {k: f for k, f in fixes.items() if k < len(chain.rel)}
+        if len(fixes) < 3:
+            log.warning("map of %s: %s odometry has no metric scale and the traversal has no GPS: the map "
+                        "stays in the source's own drifting units (give odometry.params.scale_from)",
+                        self.reference, c.source)
+            return chain
+        ks = np.array(sorted(fixes))
+        G = np.stack([np.asarray(fixes[k].position, np.float64) for k in ks])
+        fit = window_scales(chain.poses(), ks, G, self.cfg.slam.backend.gps_sigma_m)
+        rel, info = chain.rel.copy(), chain.information.copy()
+        for k in range(1, len(rel)):
+            rel[k], info[k] = scaled_step(chain.rel[k], chain.information[k], fit.scale[k], fit.rel_sigma[k])
+        log.info("map of %s: %s chain scaled by the GPS (median %.3g m per unit, %.3g-%.3g)", self.reference,
+                 c.source, float(np.median(fit.scale)), float(np.min(fit.scale)), float(np.max(fit.scale)))
+        return OdometryChain(chain.timestamps, rel, info, chain.ok)
+
     # 3. in-session loop closures ---------------------------------------------------------------
     def loops(self, chain: OdometryChain, D: np.ndarray) -> list[dict]:
         from slam.pipeline.loops import find_loop_closures
@@ -313,6 +340,7 @@ class MapBuilder:
         t0 = time.perf_counter()
         with clock("frames"):
             chain, D = self.frames()
+            chain = self.metric(chain)
         with clock("scale"):
             self.cfg, _ = resolve_scale(self.cfg, self.scale(chain))
         # the later stages read gates derived from the scale: fingerprint the resolved config

@@ -47,7 +47,10 @@ def query_fixes(cfg: EffectiveConfig, map_dir: Path, query_ds, frames: int) -> d
     mode = cfg.session.tracking.query_gps
     if mode not in ("auto", "on", "off"):
         raise ConfigError(f"session.tracking.query_gps must be auto, on or off, got {mode!r}")
-    if mode == "off" or (mode == "auto" and cfg.slam.odometry.source != "gps"):
+    from slam.odometry_run import scale_free
+
+    o = cfg.slam.odometry
+    if mode == "off" or (mode == "auto" and not (o.source == "gps" or scale_free(o.source, o.params))):
         return {}
     try:
         anchored = int(StageStore(map_dir).info("graph").get("gps", 0)) > 0  # the graph stage's record

@@ -89,7 +89,9 @@ class TrackingParams:
     # the query's own GPS fixes as absolute factors (auto | on | off), only on a map whose graph
     # was anchored to GPS (it lives in the GPS's frame); auto: when the odometry source is gps,
     # whose steps are differences of these same fixes: a session that keeps only the differences
-    # has thrown away the absolute half of what the GPS measures. Their sigma is backend.gps_sigma_m
+    # has thrown away the absolute half of what the GPS measures; and when the source is scale-free
+    # (mono): the fixes give its steps their metric scale (metric_scale.OnlineScale), and then their
+    # absolute half too. Their sigma is backend.gps_sigma_m
     # at least (the fixes' errors are correlated over tens of seconds: worth less than reported)
     query_gps: str = "auto"
 

@@ -1,0 +1,165 @@
+"""Metric scale for a scale-free odometry source (monocular VO) from absolute positions (GPS).
+
+A monocular chain is in arbitrary units that drift along the traversal (the town at 256x192: 1.3x
+the true step at the start, 0.2x forty frames later). Fused as if metric beside GPS factors, its
+steps' information (PnP's, in its own units) holds the graph to the wrong size: the day map built
+that way was 129 m long for a 1,266 m route, 123 m off in the median. Here each step is given the
+scale of the chain against the GPS fixes around it:
+
+* the window of fixes grows around the frame (``causal``: only fixes up to the frame, as a session
+  has them) until the fixes span ``span_sigmas`` x the fixes' sigma in the ground plane: the
+  window follows the GPS's own noise and the vehicle's speed, not a frame count;
+* the scale is the similarity (Umeyama with scale) of the chain's positions onto the fixes;
+* the step keeps its own information, transformed to the new units (translation / s), plus the
+  scale's uncertainty along the step: sigma_s / s of the fit (the residual over the span) times the
+  step length, floored at ``min_rel_sigma``.
+
+Written here, not taken from a library: evo's Umeyama aligns whole trajectories, this is a windowed
+fit per frame with its own uncertainty; GTSAM has no Sim(3) odometry factor in its Python wrapper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ScaleFit:
+    """scale: metres per chain unit at each frame (N,); rel_sigma (N,): its relative 1-sigma;
+    fixes (N,): how many fixes the frame's window held (0: no estimate, the nearest one is used)."""
+
+    scale: np.ndarray
+    rel_sigma: np.ndarray
+    fixes: np.ndarray
+
+
+def similarity_scale(chain_pts: np.ndarray, fix_pts: np.ndarray) -> tuple[float, float]:
+    """(scale, relative sigma) of the similarity (Umeyama) mapping chain_pts (n, d) onto fix_pts
+    (n, d). In 3-D: the chain lives in its first body frame, the fixes in the map's; a straight
+    window (rank 1) still fixes the scale."""
+    a = chain_pts - chain_pts.mean(axis=0)
+    b = fix_pts - fix_pts.mean(axis=0)
+    va = float((a ** 2).sum())
+    if va <= 1e-18:
+        return float("nan"), float("inf")
+    U, S, Vt = np.linalg.svd(b.T @ a)
+    D = np.eye(len(S))
+    D[-1, -1] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    s = float(np.sum(S * np.diag(D)) / va)
+    R = U @ D @ Vt
+    res = b - s * a @ R.T
+    # sigma of s: the residual per point over the spread of the scaled chain (least squares)
+    n, dim = a.shape
+    dof = max(n * dim - (dim * (dim + 1) // 2 + 1), 1)
+    sig2 = float((res ** 2).sum()) / dof
+    return s, float(np.sqrt(sig2 / max(s * s * va, 1e-18)))
+
+
+def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float, causal: bool,
+             min_fixes: int = 3) -> tuple[float, float, int]:
+    """(scale, relative sigma, fixes used) at frame k: the window of fixes (frames ``ff`` sorted,
+    positions G) grows around k (causal: fixes at frames <= k only) until they span ``need_m``;
+    (nan, inf, 0) without ``min_fixes`` of them."""
+    hi = int(np.searchsorted(ff, k, side="right"))  # fixes at frames <= k: [0, hi)
+    lo_i, hi_i = hi, hi  # the window [lo_i, hi_i) of fix indices
+    while True:
+        grow_left, grow_right = lo_i > 0, (not causal) and hi_i < len(ff)
+        if not (grow_left or grow_right):
+            break
+        if grow_left and (not grow_right or k - ff[lo_i - 1] <= ff[hi_i] - k):  # the nearer side first
+            lo_i -= 1
+        else:
+            hi_i += 1
+        if hi_i - lo_i >= min_fixes and np.ptp(G[lo_i:hi_i], axis=0).max() >= need_m:
+            break
+    m = hi_i - lo_i
+    if m < min_fixes:
+        return float("nan"), float("inf"), 0
+    s, r = similarity_scale(P[ff[lo_i:hi_i]], G[lo_i:hi_i])
+    return (s, r, m) if np.isfinite(s) and s > 0 else (float("nan"), float("inf"), 0)
+
+
+def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.ndarray, sigma_m: float,
+                  span_sigmas: float = 5.0, causal: bool = False) -> ScaleFit:
+    """The scale at every frame of a chain (N, 4, 4) (or positions (N, 3)) from fixes at
+    ``fix_frames`` (M,) with positions (M, 3) of 1-sigma ``sigma_m``; frames without a window of
+    their own take the nearest estimate."""
+    P = chain[:, :3, 3] if chain.ndim == 3 else np.asarray(chain, np.float64)
+    n = len(P)
+    ff = np.asarray(fix_frames, int)
+    order = np.argsort(ff, kind="stable")
+    ff, G = ff[order], np.asarray(fix_positions, np.float64)[order]
+    scale, rel, cnt = np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, int)
+    for k in range(n):
+        scale[k], rel[k], cnt[k] = scale_at(k, P, ff, G, span_sigmas * sigma_m, causal)
+    good = np.flatnonzero(np.isfinite(scale))
+    if len(good) and len(good) < n:
+        near = good[np.clip(np.searchsorted(good, np.arange(n)), 0, len(good) - 1)]
+        miss = ~np.isfinite(scale)
+        scale[miss], rel[miss] = scale[near[miss]], rel[near[miss]]
+    return ScaleFit(scale, rel, cnt)
+
+
+class OnlineScale:
+    """The causal scale of a session's scale-free chain from its own GPS fixes: ``step`` takes the
+    raw step of frame k (and its fix, if any) and returns it in metres with its information, or
+    None while no window of fixes spans ``span_sigmas`` x sigma yet (the scale is unknown: the
+    caller treats the step as a gap)."""
+
+    def __init__(self, sigma_m: float, gps: dict | None = None, span_sigmas: float = 5.0) -> None:
+        self.need = span_sigmas * sigma_m
+        self.gps = dict(gps or {})  # frame -> GpsFix (map-frame position), the session's own
+        self.raw: list[np.ndarray] = [np.zeros(3)]
+        self.T = np.eye(4)
+        self.ff: list[int] = []
+        self.G: list[np.ndarray] = []
+        self.scale = float("nan")
+        self.rel = float("inf")
+
+    def add_fix(self, k: int, position: np.ndarray) -> None:
+        self.ff.append(int(k))
+        self.G.append(np.asarray(position, np.float64))
+
+    @staticmethod
+    def for_session(cfg, gps: dict | None) -> "OnlineScale | None":
+        """The scale of a session whose source is scale-free (``odometry_run.scale_free``) and that
+        has its own fixes; None otherwise (a metric source; or mono without GPS, which stays in
+        its own units: the map's place constraints do not carry a scale into it yet)."""
+        from slam.odometry_run import scale_free
+
+        o = cfg.slam.odometry
+        if not gps or not scale_free(o.source, o.params):
+            return None
+        return OnlineScale(cfg.slam.backend.gps_sigma_m, gps)
+
+    def step(self, k: int, T: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        if k in self.gps:
+            self.add_fix(k, self.gps[k].position)
+        self.T = self.T @ T
+        self.raw.append(self.T[:3, 3].copy())
+        if self.ff and self.ff[-1] == k:
+            s, r, _ = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
+            if np.isfinite(s):
+                self.scale, self.rel = s, r
+        if not np.isfinite(self.scale):
+            return None
+        return scaled_step(T, info, self.scale, self.rel)
+
+
+def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min_rel_sigma: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """A step (4, 4) in chain units and its (6, 6) information ((rx..tz) order) in metres:
+    translation x s; information transformed (t' = s t) and widened by the scale's sigma along the
+    step. A zero information (a failed step) stays zero: its consumer supplies the gap's own."""
+    out = np.asarray(T, np.float64).copy()
+    out[:3, 3] *= s
+    info = np.asarray(info, np.float64)
+    if not np.any(info):
+        return out, info
+    S = np.diag([1.0, 1.0, 1.0, 1.0 / s, 1.0 / s, 1.0 / s])
+    inf_m = S @ info @ S
+    cov = np.linalg.pinv(inf_m, hermitian=True)
+    sig = max(rel_sigma if np.isfinite(rel_sigma) else 1.0, min_rel_sigma) * float(np.linalg.norm(out[:3, 3]))
+    cov[3:, 3:] += np.eye(3) * sig ** 2
+    return out, np.linalg.inv(0.5 * (cov + cov.T))
