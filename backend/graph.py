@@ -202,6 +202,23 @@ class PoseGraph(SessionsMixin):
         if pending and self.params.anchor_min_votes is not None:
             self._gps_vote(m.key.session, m.key.index, pos)
 
+    def add_attitude(self, key: NodeKey, up_world: np.ndarray, up_body: np.ndarray, sigma_rad: float) -> None:
+        """A level prior on node ``key``: its body direction ``up_body`` (3,) points along the world's
+        ``up_world`` (3,) within ``sigma_rad`` (GTSAM's AttitudeFactor, 2 dof: tilt only, heading
+        free). A ground vehicle's gravity: what GPS positions cannot see along a straight road
+        (the roll about it). Waits, like GPS, until the node's session is anchored."""
+        import gtsam
+
+        if not self.has_node(key):
+            raise KeyError(f"attitude prior: node {key} does not exist")
+        if not (np.isfinite(sigma_rad) and sigma_rad > 0):
+            raise ValueError(f"attitude prior on {key}: sigma must be > 0, got {sigma_rad}")
+        model = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma_rad))
+        f = gtsam.AttitudeFactorPose3(node_key(key), gtsam.Unit3(np.asarray(up_world, np.float64)), model,
+                                      gtsam.Unit3(np.asarray(up_body, np.float64)))
+        pending = frozenset() if self._sessions[key.session].anchored else frozenset({key.session})
+        self._add_record(FactorRecord("attitude", f, f, pending))
+
     def _add_record(self, rec: FactorRecord) -> None:
         self.records.append(rec)
         if not rec.waits_on:

@@ -11,7 +11,7 @@ import numpy as np
 class FactorRecord:
     """One factor and what it is. ``plain``: the same factor without a robust kernel (for GNC)."""
 
-    kind: str  # prior | odometry | place | place_position | gps | anchor_link
+    kind: str  # prior | odometry | place | place_position | gps | attitude | anchor_link
     factor: object
     plain: object
     waits_on: frozenset[int]  # pending sessions that must be anchored before it enters iSAM2

@@ -57,6 +57,11 @@ class BackendConfig:
     kernel_param: float = 3.0  # Cauchy c on whitened residuals: a true 6-DOF residual has norm ~2.4
     place_position_sigma_m: float | None = None  # None: from the data's scale (slam.pipeline.scale)
     gps_sigma_m: float = 3.0
+    # a level prior on every pose (GTSAM AttitudeFactor: tilt only): the rig's up (the camera's -y,
+    # through rig.T_body_left) is the world's up within this many degrees. A fact of a ground
+    # vehicle with a level camera, for the dataset to state (None: no such prior); it gives the roll
+    # that GPS positions along a straight road cannot see (a monocular chain drifts in it)
+    level_sigma_deg: float | None = None
     params: dict[str, Any] = field(default_factory=dict)
 
 

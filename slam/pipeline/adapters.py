@@ -113,6 +113,13 @@ def planar_positions(poses: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
     return poses[:, list(axes), 3].astype(np.float32)
 
 
+def rig_up(rig) -> np.ndarray:
+    """(3,) the body's up direction when the camera is mounted level: the camera's -y (image rows
+    grow downwards) through rig.T_body_left; the body's -y without a rig."""
+    R = np.eye(3) if rig is None else np.asarray(rig.T_body_left, np.float64)[:3, :3]
+    return R @ np.array([0.0, -1.0, 0.0])
+
+
 def planar_axes(positions: np.ndarray) -> tuple[int, int]:
     """The two axes spanning the ground plane: those of largest extent."""
     ext = np.ptp(np.asarray(positions), axis=0) if len(positions) else np.ones(3)

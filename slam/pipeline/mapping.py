@@ -28,7 +28,7 @@ from slam.datasets.base import Dataset
 from slam.datasets.registry import data_root as resolve_root, open_sequence
 from slam.errors import MapError
 from slam.fileio import atomic_path, atomic_write_json
-from slam.pipeline.adapters import gps_by_frame, gps_measurement, planar_axes, planar_positions
+from slam.pipeline.adapters import gps_by_frame, gps_measurement, planar_axes, planar_positions, rig_up
 from slam.pipeline.framepass import run_frame_pass
 from slam.pipeline.odometry import OdometryChain
 from slam.pipeline.odometry_health import odometry_health, report_health
@@ -52,12 +52,13 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # RGB-D's dense fallback and its information scale by rig.depth_registered
     StageSpec("frames", 7, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
-    # scale 5, loops 2, graph 3: a scale-free (mono) chain is put in metres by the GPS first
+    # scale 5, loops 3, graph 4: a scale-free (mono) chain is put in metres by the GPS first; loops 3:
+    # a monocular map verifies by the essential matrix (no depth image)
     StageSpec("scale", 5, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
-    StageSpec("loops", 2, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
+    StageSpec("loops", 3, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     # graph v2: failed steps never surer than the first guess
-    StageSpec("graph", 3, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
+    StageSpec("graph", 4, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
                            "session.loss.fallback_gap_rot_rad", "session.loss.fallback_gap_trans_m",
                            "session.verification.sigma_m", "session.verification.sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
@@ -223,7 +224,10 @@ class MapBuilder:
 
             self._p("map: loop closures", 1, 1)
             return json.loads(path.read_text())["loops"]
-        verifier = Verifier.for_dataset(self.ds) if self.cfg.session.verification.enabled else None
+        from slam.odometry_run import MONOCULAR_SOURCES
+
+        mono = self.cfg.slam.odometry.source in MONOCULAR_SOURCES  # one camera: no depth image (run.py)
+        verifier = Verifier.for_dataset(self.ds, depth=not mono) if self.cfg.session.verification.enabled else None
         loops = find_loop_closures(self.ds, chain, D, self.cfg, verifier, self._p)
         atomic_write_json(path, {"loops": loops})
         self.stages.mark("loops", self.fp["loops"], count=len(loops))
@@ -257,6 +261,13 @@ class MapBuilder:
         for k, fix in sorted(fixes.items()):
             g.add_gps(gps_measurement(0, k, fix, b.gps_sigma_m))
             n_gps += 1
+        if b.level_sigma_deg is not None:  # the world's up: GPS's third axis, else the first body's up
+            up = rig_up(self.ds.rig)
+            if has_gps:
+                up = np.zeros(3)
+                up[3 - sum(planar_axes(np.stack([f.position for f in fixes.values()])))] = 1.0
+            for k in range(self.n):
+                g.add_attitude(NodeKey(0, k), up, rig_up(self.ds.rig), np.radians(b.level_sigma_deg))
         for lc in loops:
             T = None if lc.get("T_i_j") is None else np.asarray(lc["T_i_j"], dtype=np.float64)
             g.add_place_constraint(PlaceConstraint(

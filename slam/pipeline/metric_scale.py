@@ -11,8 +11,9 @@ scale of the chain against the GPS fixes around it:
   window follows the GPS's own noise and the vehicle's speed, not a frame count;
 * the scale is the similarity (Umeyama with scale) of the chain's positions onto the fixes;
 * the step keeps its own information, transformed to the new units (translation / s), plus the
-  scale's uncertainty along the step: sigma_s / s of the fit (the residual over the span) times the
-  step length, floored at ``min_rel_sigma``.
+  scale's uncertainty along the step (not across it: the direction is still measured, and with the
+  fixes it is what makes the heading observable): sigma_s / s of the fit (the residual over the
+  span) times the step length, floored at ``min_rel_sigma``.
 
 Written here, not taken from a library: evo's Umeyama aligns whole trajectories, this is a windowed
 fit per frame with its own uncertainty; GTSAM has no Sim(3) odometry factor in its Python wrapper.
@@ -160,6 +161,7 @@ def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min
     S = np.diag([1.0, 1.0, 1.0, 1.0 / s, 1.0 / s, 1.0 / s])
     inf_m = S @ info @ S
     cov = np.linalg.pinv(inf_m, hermitian=True)
-    sig = max(rel_sigma if np.isfinite(rel_sigma) else 1.0, min_rel_sigma) * float(np.linalg.norm(out[:3, 3]))
-    cov[3:, 3:] += np.eye(3) * sig ** 2
+    t = out[:3, 3]
+    rel = max(rel_sigma if np.isfinite(rel_sigma) else 1.0, min_rel_sigma)
+    cov[3:, 3:] += rel ** 2 * np.outer(t, t)  # along the step only: its direction is still measured
     return out, np.linalg.inv(0.5 * (cov + cov.T))

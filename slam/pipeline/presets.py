@@ -12,7 +12,9 @@ from typing import Any
 PRESETS: dict[str, dict[str, Any]] = {
     # The embedded default (the generated town). Measurements behind each key: docs/presets.md.
     "synthetic": {
-        "backend": {"gps_sigma_m": 6.0},  # the fixes share a bias over ~30 s: worth less than reported
+        # the fixes share a bias over ~30 s: worth less than reported. The town is flat and its cameras
+        # level (tilt exactly 0 in its ground truth); 2 deg is what a real road's grade allows
+        "backend": {"gps_sigma_m": 6.0, "level_sigma_deg": 2.0},
         "session": {
             "dataset_options": {"width": 256, "height": 192},  # stereo VO works, ~0.08 s a render
             "relocalization": {

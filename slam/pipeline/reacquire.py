@@ -60,19 +60,15 @@ class MatchPolicy:
         self.verifier, self.ref_frame = verifier, ref_frame
         self.clock = clock if clock is not None else StageClock()
         r = s.relocalization
-        self.cands: deque[_Candidate] = deque(maxlen=max(1, 2 * r.consistency_window))
-        self.contra: deque[_Candidate] = deque(maxlen=max(1, 2 * r.consistency_window))
+        self.cands, self.contra = (deque(maxlen=max(1, 2 * r.consistency_window)) for _ in range(2))  # _Candidate
         # (k, T_map_chain) implied by the recent verified matches while lost
-        self.vanchors: deque[tuple[int, np.ndarray]] = deque(
-            maxlen=max(1, 2 * r.consistency_window_verified, r.geometric_relocalization))
+        self.vanchors: deque = deque(maxlen=max(1, 2 * r.consistency_window_verified, r.geometric_relocalization))
         self.rejections = 0  # self-consistent contradicting matches in a row (loss evidence)
         self.last_appearance: int | None = None  # frame of the last appearance-only constraint
-        self._map_tree = None
-        self._since_map_try = 0
-        self.stats = PolicyStats()
+        self.rotation: tuple[int, int, np.ndarray] | None = None  # (frame, place, R_query_ref) of a rotation-only verification
+        self._map_tree, self._since_map_try, self.stats = None, 0, PolicyStats()
 
-    def reset(self) -> None:
-        """A new backend session (after a loss): the evidence of the old one is void."""
+    def reset(self) -> None:  # a new backend session (after a loss): the evidence of the old one is void
         for buf in (self.cands, self.contra, self.vanchors):
             buf.clear()
         self.rejections = 0
@@ -245,12 +241,14 @@ class MatchPolicy:
             ref = self.ref_frame(r)
         with self.clock("verification"):
             res = self.verifier.verify(frame, ref)
-        if res is None or res.T_query_ref is None:
-            return None
         # plausible for the same place seen again: within the offset gate, turned at most as far as
         # the reference turns over that travel (verification.max_angle_deg, from the data)
-        T, v = res.T_query_ref, self.s.verification
-        if np.linalg.norm(T[:3, 3]) > v.max_offset_m or np.degrees(rotation_angle(T)) > v.max_angle_deg:
+        v = self.s.verification
+        R = getattr(res, "R_query_ref", None)  # essential matrix (mono): a rotation, no pose
+        if R is not None and np.degrees(rotation_angle(R)) <= v.max_angle_deg:
+            self.rotation = (frame.index, r, R)
+        T = None if res is None else res.T_query_ref
+        if T is None or np.linalg.norm(T[:3, 3]) > v.max_offset_m or np.degrees(rotation_angle(T)) > v.max_angle_deg:
             return None
         return T
 
@@ -273,13 +271,14 @@ class MatchPolicy:
         """Into the graph; False when the backend's chi2 gate rejects it."""
         tr, v = self.s.tracking, self.s.verification
         info = information_from_sigmas(np.radians(v.sigma_deg), v.sigma_m)
-        T = T_q_r
-        if T is None and self.skip_appearance(k):
+        T, rot = T_q_r, (self.rotation[2] if self.rotation is not None and self.rotation[:2] == (k, r) else None)
+        if T is None and rot is None and self.skip_appearance(k):
             return True  # an agreeing appearance match with no geometry: evidence for the state, not a factor
         if T is None and tr.appearance_constraint in ("pose", "auto"):
-            self.last_appearance = k
-            T = np.eye(4)  # at the place, facing its way; loose in rotation, place_position_sigma_m in position
-            info = information_from_sigmas(np.radians(tr.appearance_rot_sigma_deg), self.track.backend.place_position_sigma_m)
+            self.last_appearance, T = k, np.eye(4)  # at the place, facing its way (or turned as verified: mono)
+            T[:3, :3] = np.eye(3) if rot is None else rot
+            sig = tr.appearance_rot_sigma_deg if rot is None else v.sigma_deg  # place_position_sigma_m in position
+            info = information_from_sigmas(np.radians(sig), self.track.backend.place_position_sigma_m)
         if not self.track.add_constraint(k, r, T, info, score):
             return False
         self.stats.accepted += 1

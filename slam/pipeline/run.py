@@ -92,7 +92,10 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     ref_ds = verifier = None
     v = cfg.session.verification
     if v.enabled:
-        verifier = Verifier.for_dataset(query_ds, v.params)
+        from slam.odometry_run import MONOCULAR_SOURCES
+
+        # a monocular session's sensor is its one camera: no depth image in the verification
+        verifier = Verifier.for_dataset(query_ds, v.params, cfg.slam.odometry.source not in MONOCULAR_SOURCES)
         if verifier is not None:
             ref_ds = smap.open_reference(cfg)
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)

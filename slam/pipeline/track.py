@@ -55,6 +55,12 @@ class Track:
         self.session = 0
         self.state = State.lost
         self.session_origin = np.eye(4)
+        # the level prior (backend.level_sigma_deg): the map's up (its third axis) and the body's up
+        # as the map's poses hold it (the map was built under the same prior)
+        from slam.pipeline.relocalize import body_up
+
+        self.up_world = np.eye(3)[3 - axes[0] - axes[1]]
+        self.up_body = body_up(self.map_poses, axes)
         self.last_sigma = 0.0  # the latest finite marginal position sigma (m)
         self.last_sigma_deg = 0.0  # ... and heading sigma (deg)
 
@@ -81,6 +87,11 @@ class Track:
         self.local.append(np.eye(4))
         self.session_of.append(self.session)
         self.graph.add_node(NodeKey(self.session, 0), np.eye(4))
+        self._level(NodeKey(self.session, 0))
+
+    def _level(self, key: NodeKey) -> None:
+        if self.backend.level_sigma_deg is not None:
+            self.graph.add_attitude(key, self.up_world, self.up_body, np.radians(self.backend.level_sigma_deg))
 
     def add_odometry(self, k: int, T: np.ndarray, info: np.ndarray) -> None:
         """Frame k after the body-frame step ``T`` from frame k-1, with its (6, 6) information."""
@@ -94,8 +105,9 @@ class Track:
             # km of chain) turns a small rotation into a huge displacement, an ill-posed system
             self.session_origin = cur.copy()
             self.graph.add_node(key, np.eye(4))
-            return
+            return self._level(key)
         self.graph.add_odometry(NodeKey(self.session, k - 1), key, T, info + ODOMETRY_INFO_FLOOR)
+        self._level(key)
 
     # ------------------------------------------------------------------ the policy's actions
     def anchor(self, T_map_chain: np.ndarray, prior_info: np.ndarray | None = None) -> None:

@@ -25,26 +25,31 @@ class Verification:
     T_query_ref: np.ndarray | None
     inliers: int
     message: str = ""
+    # essential matrix (no depth): the rotation alone, as T_query_ref's rotation with zero translation
+    R_query_ref: np.ndarray | None = None
 
 
 class Verifier:
     """Verifies matches between frames of traversals recorded with one camera (same K)."""
 
-    def __init__(self, rig: StereoRig, params: dict) -> None:
+    def __init__(self, rig: StereoRig, params: dict, depth: bool = True) -> None:
         self.rig = rig
         self.params = dict(params)
+        self.depth = depth
 
     @staticmethod
-    def for_dataset(dataset: Dataset, params: dict | None = None) -> "Verifier | None":
+    def for_dataset(dataset: Dataset, params: dict | None = None, depth: bool = True) -> "Verifier | None":
         """A verifier when the dataset has a calibrated camera; None otherwise (e.g. Nordland's
         uncalibrated 64x32 frames): matches then stay appearance-only. ``params``: keyword
-        arguments of ``loop_closure.verification.verify`` (default: its own defaults)."""
+        arguments of ``loop_closure.verification.verify`` (default: its own defaults). ``depth``
+        False: the session's sensor is one camera (monocular odometry): the frames' depth images
+        are not its data, so matches verify by the essential matrix (rotation, no metric pose)."""
         if dataset.rig is None:
             return None
-        return Verifier(dataset.rig, params or {})
+        return Verifier(dataset.rig, params or {}, depth)
 
     def _depth(self, frame: Frame) -> np.ndarray | None:
-        d = frame.images.get("depth")
+        d = frame.images.get("depth") if self.depth else None
         if d is None:
             return None
         d = np.asarray(d)
@@ -67,9 +72,10 @@ class Verifier:
             raise ConfigError(f"verification parameters {self.params}: {exc}") from None
         if not res.ok:
             return None
-        if not res.metric:
-            return Verification(None, res.inliers, res.message)
         # verify gives T_ref_query (query camera -> reference camera); the graph wants T_query_ref
         T_cam = inverse(np.asarray(res.T_ref_query, dtype=np.float64))
         B = self.rig.T_body_left
+        if not res.metric:
+            T_cam[:3, 3] = 0.0  # a unit direction: the rotation is what it measures
+            return Verification(None, res.inliers, res.message, (B @ T_cam @ inverse(B))[:3, :3])
         return Verification(B @ T_cam @ inverse(B), res.inliers, res.message)

@@ -237,3 +237,43 @@ def test_gnc_on_a_graph_with_appearance_only_factors_is_a_clear_error():
         g.optimize_batch("gnc")
     stats = g.optimize_batch("lm")  # the same graph still optimises with LM
     assert stats.final_error <= stats.initial_error
+
+
+@pytest.mark.parametrize("solver", ["isam2", "lm"])
+def test_attitude_prior_levels_a_rolled_chain_that_gps_cannot(solver):
+    """A straight drive with GPS fixes and odometry whose first pose is rolled 20 deg about the
+    direction of travel: positions cannot see that roll; the level prior (up = world z, the
+    body's -y) takes it out and leaves the heading and the positions alone."""
+    from scipy.spatial.transform import Rotation
+
+    # camera-like body: z forward (world x), y down (world -z)
+    R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    def pose(R, t):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        return T
+
+    truth = [pose(R0, [2.0 * k, 0.0, 0.0]) for k in range(20)]
+    roll = Rotation.from_rotvec(np.radians(20.0) * np.array([1.0, 0.0, 0.0])).as_matrix()  # about world x
+    results = {}
+    for level in (False, True):
+        g = PoseGraph()
+        for k, T in enumerate(truth):
+            g.add_node(X(k), pose(roll @ T[:3, :3], T[:3, 3]))
+            if k:
+                g.add_odometry(X(k - 1), X(k), relative(truth[k - 1], truth[k]), ODO_INFO)
+            g.add_gps(GpsMeasurement(X(k), T[:3, 3], np.full(3, 0.5)))
+            if level:
+                g.add_attitude(X(k), np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0]), np.radians(2.0))
+        g.update()
+        if solver == "isam2":
+            g.update(extra_iterations=10)
+        else:
+            g.optimize_batch("lm")
+        _, P = g.trajectory(0)
+        up = np.array([T[:3, :3] @ [0.0, -1.0, 0.0] for T in P])
+        results[level] = (np.degrees(np.arccos(np.clip(up[:, 2], -1, 1))).max(), pos_err(P, truth).max())
+    assert results[False][0] > 15.0  # without the prior the roll stays
+    assert results[True][0] < 0.05 and results[True][1] < 1e-3  # 20 deg -> under 0.05 (solver tolerance)
+    with pytest.raises(ValueError, match="sigma"):
+        g.add_attitude(X(0), np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0]), 0.0)

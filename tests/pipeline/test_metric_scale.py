@@ -64,8 +64,9 @@ def test_scaled_step_transforms_the_information_and_adds_the_scale_sigma():
     out, inf_m = scaled_step(T, info, 4.0, 0.02, min_rel_sigma=0.1)
     assert out[2, 3] == pytest.approx(2.0)
     cov = np.linalg.inv(inf_m)
-    # translation: (4 x 5 cm)^2 plus (10 % of the 2 m step)^2 on each axis
+    # along the step: (4 x 5 cm)^2 plus (10 % of the 2 m step)^2; across it only the first
     assert cov[5, 5] == pytest.approx(0.2 ** 2 + 0.2 ** 2, rel=1e-6)
+    assert cov[3, 3] == pytest.approx(0.2 ** 2, rel=1e-6)
     assert cov[0, 0] == pytest.approx(1e-4, rel=1e-6)  # rotation untouched
     z, zi = scaled_step(T, np.zeros((6, 6)), 4.0, 0.02)
     assert not np.any(zi) and z[2, 3] == pytest.approx(2.0)  # a failed step stays a gap
