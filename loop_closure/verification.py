@@ -54,12 +54,7 @@ def match_features(query_image: np.ndarray, ref_image: np.ndarray, features: str
     """Ratio-test matches -> pixel coordinates pts_query (M, 2), pts_ref (M, 2) float64."""
     import cv2
 
-    if features == "orb":
-        det, norm = cv2.ORB_create(nfeatures=max_features), cv2.NORM_HAMMING
-    elif features == "sift":
-        det, norm = cv2.SIFT_create(nfeatures=max_features), cv2.NORM_L2
-    else:
-        raise ValueError(f"unknown features {features!r}; choose from {', '.join(FEATURES)}")
+    det, norm = _detector(features, max_features)
     kq, dq = det.detectAndCompute(_grey(query_image), None)
     kr, dr = det.detectAndCompute(_grey(ref_image), None)
     if dq is None or dr is None or len(kq) < 2 or len(kr) < 2:
@@ -143,3 +138,64 @@ def verify(
         return VerificationResult(None, int(n), False, f"{n} inliers < {min_inliers}")
     # recoverPose: X_ref = R X_query + t (points1 = query, points2 = reference).
     return VerificationResult(_pose(R, t / max(np.linalg.norm(t), 1e-12)), int(n), False, f"essential matrix, {n} inliers")
+
+
+def _detector(features: str, max_features: int):
+    import cv2
+
+    if features == "orb":
+        return cv2.ORB_create(nfeatures=max_features), cv2.NORM_HAMMING
+    if features == "sift":
+        return cv2.SIFT_create(nfeatures=max_features), cv2.NORM_L2
+    raise ValueError(f"unknown features {features!r}; choose from {', '.join(FEATURES)}")
+
+
+def triangulated_depth(image: np.ndarray, other_image: np.ndarray, K: np.ndarray, T_other_image: np.ndarray,
+                       features: str = "orb", max_features: int = 3000, reproj_px: float = 2.0,
+                       min_parallax_deg: float = 1.0, max_depth: float = 80.0, fb_px: float = 1.0,
+                       ) -> tuple[np.ndarray, int]:
+    """A sparse depth image (H, W) float64 metres for ``image`` (0 = unknown) from the known
+    relative pose ``T_other_image`` (4, 4: maps points of ``image``'s camera into the other's) of a
+    second view: the structure of a monocular map, triangulated from two of its keyframes.
+
+    The keypoints are those ``verify`` will detect on ``image`` (same detector and count), each
+    followed into ``other_image`` by pyramidal KLT (forward-backward within ``fb_px``): so the
+    depth sits at the very pixels a later ``verify(..., ref_depth=depth)`` matches. Points must lie
+    in front of both cameras, reproject within ``reproj_px`` in both and see ``min_parallax_deg``
+    of parallax. Returns (depth, number of points)."""
+    import cv2
+
+    K = np.asarray(K, dtype=np.float64)
+    T = np.asarray(T_other_image, dtype=np.float64)
+    ga, gb = _grey(image), _grey(other_image)
+    h, w = ga.shape[:2]
+    depth = np.zeros((h, w))
+    det, _ = _detector(features, max_features)
+    kp = det.detect(ga, None)
+    if len(kp) < 8:
+        return depth, 0
+    pa = np.array([k.pt for k in kp], np.float32).reshape(-1, 1, 2)
+    lk = dict(winSize=(21, 21), maxLevel=4, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    pb, st, _ = cv2.calcOpticalFlowPyrLK(ga, gb, pa, None, **lk)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(gb, ga, pb, None, **lk)
+    good = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm((back - pa).reshape(-1, 2), axis=1) < fb_px)
+    pa, pb = pa.reshape(-1, 2)[good].astype(np.float64), pb.reshape(-1, 2)[good].astype(np.float64)
+    if len(pa) < 8:
+        return depth, 0
+    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = K @ T[:3]
+    X = cv2.triangulatePoints(P1, P2, pa.T, pb.T)
+    X = (X[:3] / np.where(np.abs(X[3]) < 1e-12, 1e-12, X[3])).T  # in image's camera
+    Xb = X @ T[:3, :3].T + T[:3, 3]
+    ok = (X[:, 2] > 0) & (Xb[:, 2] > 0) & (X[:, 2] < max_depth)
+    for pts, Y in ((pa, X), (pb, Xb)):
+        proj = Y @ K.T
+        z = np.where(np.abs(proj[:, 2:3]) < 1e-12, 1e-12, proj[:, 2:3])
+        ok &= np.linalg.norm(proj[:, :2] / z - pts, axis=1) < reproj_px
+    c_b = -T[:3, :3].T @ T[:3, 3]  # the other camera's centre in image's frame
+    cos = np.sum(X * (X - c_b), 1) / (np.linalg.norm(X, axis=1) * np.linalg.norm(X - c_b, axis=1) + 1e-12)
+    ok &= cos < np.cos(np.radians(min_parallax_deg))
+    u = np.clip(np.round(pa[ok, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(pa[ok, 1]).astype(int), 0, h - 1)
+    depth[v, u] = X[ok, 2]
+    return depth, int(ok.sum())

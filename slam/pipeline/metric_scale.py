@@ -29,11 +29,13 @@ import numpy as np
 @dataclass(frozen=True)
 class ScaleFit:
     """scale: metres per chain unit at each frame (N,); rel_sigma (N,): its relative 1-sigma;
-    fixes (N,): how many fixes the frame's window held (0: no estimate, the nearest one is used)."""
+    fixes (N,): how many fixes the frame's window held (0: no estimate, the nearest one is used);
+    frames (N,): how many frames that window spans (the steps that share the scale's error)."""
 
     scale: np.ndarray
     rel_sigma: np.ndarray
     fixes: np.ndarray
+    frames: np.ndarray
 
 
 def similarity_scale(chain_pts: np.ndarray, fix_pts: np.ndarray) -> tuple[float, float]:
@@ -59,10 +61,10 @@ def similarity_scale(chain_pts: np.ndarray, fix_pts: np.ndarray) -> tuple[float,
 
 
 def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float, causal: bool,
-             min_fixes: int = 3) -> tuple[float, float, int]:
-    """(scale, relative sigma, fixes used) at frame k: the window of fixes (frames ``ff`` sorted,
-    positions G) grows around k (causal: fixes at frames <= k only) until they span ``need_m``;
-    (nan, inf, 0) without ``min_fixes`` of them."""
+             min_fixes: int = 3) -> tuple[float, float, int, int]:
+    """(scale, relative sigma, fixes used, frames spanned) at frame k: the window of fixes (frames
+    ``ff`` sorted, positions G) grows around k (causal: fixes at frames <= k only) until they span
+    ``need_m``; (nan, inf, 0, 0) without ``min_fixes`` of them."""
     hi = int(np.searchsorted(ff, k, side="right"))  # fixes at frames <= k: [0, hi)
     lo_i, hi_i = hi, hi  # the window [lo_i, hi_i) of fix indices
     while True:
@@ -77,9 +79,10 @@ def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float
             break
     m = hi_i - lo_i
     if m < min_fixes:
-        return float("nan"), float("inf"), 0
+        return float("nan"), float("inf"), 0, 0
     s, r = similarity_scale(P[ff[lo_i:hi_i]], G[lo_i:hi_i])
-    return (s, r, m) if np.isfinite(s) and s > 0 else (float("nan"), float("inf"), 0)
+    span = int(ff[hi_i - 1] - ff[lo_i]) + 1
+    return (s, r, m, span) if np.isfinite(s) and s > 0 else (float("nan"), float("inf"), 0, 0)
 
 
 def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.ndarray, sigma_m: float,
@@ -92,15 +95,15 @@ def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.n
     ff = np.asarray(fix_frames, int)
     order = np.argsort(ff, kind="stable")
     ff, G = ff[order], np.asarray(fix_positions, np.float64)[order]
-    scale, rel, cnt = np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, int)
+    scale, rel, cnt, span = np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, int), np.ones(n, int)
     for k in range(n):
-        scale[k], rel[k], cnt[k] = scale_at(k, P, ff, G, span_sigmas * sigma_m, causal)
+        scale[k], rel[k], cnt[k], span[k] = scale_at(k, P, ff, G, span_sigmas * sigma_m, causal)
     good = np.flatnonzero(np.isfinite(scale))
     if len(good) and len(good) < n:
         near = good[np.clip(np.searchsorted(good, np.arange(n)), 0, len(good) - 1)]
         miss = ~np.isfinite(scale)
-        scale[miss], rel[miss] = scale[near[miss]], rel[near[miss]]
-    return ScaleFit(scale, rel, cnt)
+        scale[miss], rel[miss], span[miss] = scale[near[miss]], rel[near[miss]], span[near[miss]]
+    return ScaleFit(scale, rel, cnt, np.maximum(span, 1))
 
 
 class OnlineScale:
@@ -118,6 +121,7 @@ class OnlineScale:
         self.G: list[np.ndarray] = []
         self.scale = float("nan")
         self.rel = float("inf")
+        self.span = 1
 
     def add_fix(self, k: int, position: np.ndarray) -> None:
         self.ff.append(int(k))
@@ -141,18 +145,22 @@ class OnlineScale:
         self.T = self.T @ T
         self.raw.append(self.T[:3, 3].copy())
         if self.ff and self.ff[-1] == k:
-            s, r, _ = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
+            s, r, _, span = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
             if np.isfinite(s):
-                self.scale, self.rel = s, r
+                self.scale, self.rel, self.span = s, r, span
         if not np.isfinite(self.scale):
             return None
-        return scaled_step(T, info, self.scale, self.rel)
+        return scaled_step(T, info, self.scale, self.rel, shared_steps=self.span)
 
 
-def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min_rel_sigma: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min_rel_sigma: float = 0.1,
+                shared_steps: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """A step (4, 4) in chain units and its (6, 6) information ((rx..tz) order) in metres:
     translation x s; information transformed (t' = s t) and widened by the scale's sigma along the
-    step. A zero information (a failed step) stays zero: its consumer supplies the gap's own."""
+    step. The ``shared_steps`` steps of one fit window share its error: n steps with one error e
+    drift n e, independent ones sqrt(n) e, so each step's scale sigma is widened by sqrt(n) (the
+    chain over the window then drifts as far as the one shared error would). A zero information
+    (a failed step) stays zero: its consumer supplies the gap's own."""
     out = np.asarray(T, np.float64).copy()
     out[:3, 3] *= s
     info = np.asarray(info, np.float64)
@@ -162,6 +170,6 @@ def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min
     inf_m = S @ info @ S
     cov = np.linalg.pinv(inf_m, hermitian=True)
     t = out[:3, 3]
-    rel = max(rel_sigma if np.isfinite(rel_sigma) else 1.0, min_rel_sigma)
+    rel = max(rel_sigma if np.isfinite(rel_sigma) else 1.0, min_rel_sigma) * np.sqrt(max(int(shared_steps), 1))
     cov[3:, 3:] += rel ** 2 * np.outer(t, t)  # along the step only: its direction is still measured
     return out, np.linalg.inv(0.5 * (cov + cov.T))

@@ -89,18 +89,24 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     from slam.pipeline.prefetch import Prefetch
     from slam.pipeline.verify import Verifier
 
-    ref_ds = verifier = None
+    ref_frame = verifier = None
     v = cfg.session.verification
     if v.enabled:
         from slam.odometry_run import MONOCULAR_SOURCES
+        from slam.pipeline.verify import MapStructure
 
-        # a monocular session's sensor is its one camera: no depth image in the verification
-        verifier = Verifier.for_dataset(query_ds, v.params, cfg.slam.odometry.source not in MONOCULAR_SOURCES)
+        # a monocular session's sensor is its one camera: no depth image in the verification; the
+        # reference frames carry the map's own structure instead (two map keyframes, their map poses)
+        mono = cfg.slam.odometry.source in MONOCULAR_SOURCES
+        verifier = Verifier.for_dataset(query_ds, v.params, not mono)
         if verifier is not None:
             ref_ds = smap.open_reference(cfg)
+            ref_frame = lambda r: ref_ds[int(r)]  # noqa: E731
+            if mono:
+                ref_frame = MapStructure(ref_frame, smap.poses, query_ds.rig, v.params,
+                                         cfg.session.relocalization.consistency_m).frame
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
-    loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier,
-                    (lambda r: ref_ds[int(r)]) if ref_ds is not None else None, positions_abs,
+    loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier, ref_frame, positions_abs,
                     query_fixes(cfg, smap.dir, query_ds, frames))
     loop = SessionLoop(loc, odo, descriptor, place_image, frames, cfg.session.parallel_recognizer)
     try:

@@ -15,6 +15,8 @@ from slam.pipeline.adapters import place_image_name
 
 log = logging.getLogger(__name__)
 
+MAP_DEPTH = "map_depth"  # a reference frame's depth triangulated from the map (not a sensor's)
+
 
 @dataclass(frozen=True)
 class Verification:
@@ -49,7 +51,9 @@ class Verifier:
         return Verifier(dataset.rig, params or {}, depth)
 
     def _depth(self, frame: Frame) -> np.ndarray | None:
-        d = frame.images.get("depth") if self.depth else None
+        d = frame.images.get(MAP_DEPTH)  # the map's own structure (MapStructure), on a reference frame
+        if d is None and self.depth:
+            d = frame.images.get("depth")
         if d is None:
             return None
         d = np.asarray(d)
@@ -79,3 +83,61 @@ class Verifier:
             T_cam[:3, 3] = 0.0  # a unit direction: the rotation is what it measures
             return Verification(None, res.inliers, res.message, (B @ T_cam @ inverse(B))[:3, :3])
         return Verification(B @ T_cam @ inverse(B), res.inliers, res.message)
+
+
+class MapStructure:
+    """Reference frames with the map's own structure for a session without depth (monocular):
+    ``frame(r)`` is the reference frame r whose sensor depth is dropped and whose ``map_depth`` is
+    triangulated (``loop_closure.verification.triangulated_depth``) between r and the map frame
+    nearest ``baseline_m`` away on either side, from their map poses. A match then verifies to a
+    metric pose by PnP, as ORB-SLAM relocalizes a monocular camera against its map points; the
+    scale is the map's (GPS-anchored, or whatever made the map metric).
+
+    ref(r): the reference Frame r; map_poses (N, 4, 4) body poses; baseline_m: the wanted
+    distance between two keyframes (the data's scale: the consistency span, a quarter of the scene
+    depth: farther, KLT loses a forward-moving camera's points)."""
+
+    def __init__(self, ref, map_poses: np.ndarray, rig: StereoRig, params: dict, baseline_m: float,
+                 cache: int = 64) -> None:
+        self.ref, self.P, self.rig, self.baseline_m = ref, np.asarray(map_poses, np.float64), rig, float(baseline_m)
+        self.params = {k: v for k, v in params.items() if k in ("features",)}
+        self._cache: dict[int, tuple[np.ndarray, int]] = {}
+        self._size = cache
+        self.points: list[int] = []  # triangulated points per frame made (metrics)
+
+    def _partners(self, r: int, max_frames: int = 50) -> list[int]:
+        """The first map frame before r and the first after it (along the traversal, at most
+        ``max_frames`` away) that is ``baseline_m`` from r; a side without one gives none."""
+        out = []
+        for step in (-1, 1):
+            j = r + step
+            while 0 <= j < len(self.P) and abs(j - r) <= max_frames:
+                if np.linalg.norm(self.P[j, :3, 3] - self.P[r, :3, 3]) >= self.baseline_m:
+                    out.append(j)
+                    break
+                j += step
+        return out
+
+    def frame(self, r: int) -> Frame:
+        from dataclasses import replace
+
+        from loop_closure.verification import triangulated_depth
+
+        f = self.ref(int(r))
+        name = place_image_name(f)
+        images = {k: v for k, v in f.images.items() if k not in ("depth", "right")}
+        if name is None:
+            return replace(f, images=images)
+        if r not in self._cache:
+            depth, n = np.zeros(np.asarray(f.images[name]).shape[:2]), 0
+            B = self.rig.T_body_left
+            for j in self._partners(int(r)):  # the union of both sides' points (KLT keeps a side's share)
+                T_other = inverse(self.P[j] @ B) @ (self.P[r] @ B)  # camera r -> camera j
+                d, m = triangulated_depth(f.images[name], self.ref(j).images[name], self.rig.left.K, T_other, **self.params)
+                depth, n = np.where(depth > 0, depth, d), n + m
+            if len(self._cache) >= self._size:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[int(r)] = (depth, n)
+            self.points.append(n)
+        images[MAP_DEPTH] = self._cache[int(r)][0]
+        return replace(f, images=images)
