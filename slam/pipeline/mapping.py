@@ -52,13 +52,13 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # RGB-D's dense fallback and its information scale by rig.depth_registered
     StageSpec("frames", 7, ("slam.odometry.source", "slam.odometry.params", "slam.descriptor.name",
                             "slam.descriptor.params")),
-    # scale 5, loops 3, graph 5: a scale-free (mono) chain is put in metres by the GPS first; loops 3:
+    # scale 5, loops 3, graph 6: a scale-free (mono) chain is put in metres by the GPS first; loops 3:
     # a monocular map verifies by the essential matrix (no depth image)
     StageSpec("scale", 5, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
     StageSpec("loops", 3, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     # graph v2: failed steps never surer than the first guess
-    StageSpec("graph", 5, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
+    StageSpec("graph", 6, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",
                            "session.loss.fallback_gap_rot_rad", "session.loss.fallback_gap_trans_m",
                            "session.verification.sigma_m", "session.verification.sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
@@ -210,7 +210,7 @@ class MapBuilder:
         rel, info = chain.rel.copy(), chain.information.copy()
         for k in range(1, len(rel)):
             rel[k], info[k] = scaled_step(chain.rel[k], chain.information[k], fit.scale[k], fit.rel_sigma[k],
-                                          shared_steps=fit.frames[k])
+                                          shared_steps=fit.frames[k], speed=fit.speed[k])
         log.info("map of %s: %s chain scaled by the GPS (median %.3g m per unit, %.3g-%.3g)", self.reference,
                  c.source, float(np.median(fit.scale)), float(np.min(fit.scale)), float(np.max(fit.scale)))
         return OdometryChain(chain.timestamps, rel, info, chain.ok)

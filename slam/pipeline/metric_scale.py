@@ -30,12 +30,14 @@ import numpy as np
 class ScaleFit:
     """scale: metres per chain unit at each frame (N,); rel_sigma (N,): its relative 1-sigma;
     fixes (N,): how many fixes the frame's window held (0: no estimate, the nearest one is used);
-    frames (N,): how many frames that window spans (the steps that share the scale's error)."""
+    frames (N,): how many frames that window spans (the steps that share the scale's error);
+    speed (N,): the fixes' travel per frame over it (m)."""
 
     scale: np.ndarray
     rel_sigma: np.ndarray
     fixes: np.ndarray
     frames: np.ndarray
+    speed: np.ndarray
 
 
 def similarity_scale(chain_pts: np.ndarray, fix_pts: np.ndarray) -> tuple[float, float]:
@@ -61,10 +63,10 @@ def similarity_scale(chain_pts: np.ndarray, fix_pts: np.ndarray) -> tuple[float,
 
 
 def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float, causal: bool,
-             min_fixes: int = 3) -> tuple[float, float, int, int]:
-    """(scale, relative sigma, fixes used, frames spanned) at frame k: the window of fixes (frames
-    ``ff`` sorted, positions G) grows around k (causal: fixes at frames <= k only) until they span
-    ``need_m``; (nan, inf, 0, 0) without ``min_fixes`` of them."""
+             min_fixes: int = 3) -> tuple[float, float, int, int, float]:
+    """(scale, relative sigma, fixes used, frames spanned, GPS travel per frame) at frame k: the
+    window of fixes (frames ``ff`` sorted, positions G) grows around k (causal: fixes at frames <= k
+    only) until they span ``need_m``; (nan, inf, 0, 0, nan) without ``min_fixes`` of them."""
     hi = int(np.searchsorted(ff, k, side="right"))  # fixes at frames <= k: [0, hi)
     lo_i, hi_i = hi, hi  # the window [lo_i, hi_i) of fix indices
     while True:
@@ -79,10 +81,11 @@ def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float
             break
     m = hi_i - lo_i
     if m < min_fixes:
-        return float("nan"), float("inf"), 0, 0
+        return float("nan"), float("inf"), 0, 0, float("nan")
     s, r = similarity_scale(P[ff[lo_i:hi_i]], G[lo_i:hi_i])
     span = int(ff[hi_i - 1] - ff[lo_i]) + 1
-    return (s, r, m, span) if np.isfinite(s) and s > 0 else (float("nan"), float("inf"), 0, 0)
+    speed = float(np.linalg.norm(np.diff(G[lo_i:hi_i], axis=0), axis=1).sum()) / max(span - 1, 1)
+    return (s, r, m, span, speed) if np.isfinite(s) and s > 0 else (float("nan"), float("inf"), 0, 0, float("nan"))
 
 
 def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.ndarray, sigma_m: float,
@@ -96,14 +99,15 @@ def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.n
     order = np.argsort(ff, kind="stable")
     ff, G = ff[order], np.asarray(fix_positions, np.float64)[order]
     scale, rel, cnt, span = np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, int), np.ones(n, int)
+    speed = np.zeros(n)
     for k in range(n):
-        scale[k], rel[k], cnt[k], span[k] = scale_at(k, P, ff, G, span_sigmas * sigma_m, causal)
+        scale[k], rel[k], cnt[k], span[k], speed[k] = scale_at(k, P, ff, G, span_sigmas * sigma_m, causal)
     good = np.flatnonzero(np.isfinite(scale))
     if len(good) and len(good) < n:
         near = good[np.clip(np.searchsorted(good, np.arange(n)), 0, len(good) - 1)]
         miss = ~np.isfinite(scale)
-        scale[miss], rel[miss], span[miss] = scale[near[miss]], rel[near[miss]], span[near[miss]]
-    return ScaleFit(scale, rel, cnt, np.maximum(span, 1))
+        scale[miss], rel[miss], span[miss], speed[miss] = scale[near[miss]], rel[near[miss]], span[near[miss]], speed[near[miss]]
+    return ScaleFit(scale, rel, cnt, np.maximum(span, 1), np.nan_to_num(speed))
 
 
 class OnlineScale:
@@ -121,7 +125,7 @@ class OnlineScale:
         self.G: list[np.ndarray] = []
         self.scale = float("nan")
         self.rel = float("inf")
-        self.span = 1
+        self.span, self.speed = 1, 0.0
 
     def add_fix(self, k: int, position: np.ndarray) -> None:
         self.ff.append(int(k))
@@ -145,22 +149,24 @@ class OnlineScale:
         self.T = self.T @ T
         self.raw.append(self.T[:3, 3].copy())
         if self.ff and self.ff[-1] == k:
-            s, r, _, span = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
+            s, r, _, span, speed = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
             if np.isfinite(s):
-                self.scale, self.rel, self.span = s, r, span
+                self.scale, self.rel, self.span, self.speed = s, r, span, speed
         if not np.isfinite(self.scale):
             return None
-        return scaled_step(T, info, self.scale, self.rel, shared_steps=self.span)
+        return scaled_step(T, info, self.scale, self.rel, shared_steps=self.span, speed=self.speed)
 
 
 def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min_rel_sigma: float = 0.1,
-                shared_steps: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                shared_steps: int = 1, speed: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """A step (4, 4) in chain units and its (6, 6) information ((rx..tz) order) in metres:
     translation x s; information transformed (t' = s t) and widened by the scale's sigma along the
     step. The ``shared_steps`` steps of one fit window share its error: n steps with one error e
     drift n e, independent ones sqrt(n) e, so each step's scale sigma is widened by sqrt(n) (the
-    chain over the window then drifts as far as the one shared error would). A zero information
-    (a failed step) stays zero: its consumer supplies the gap's own."""
+    chain over the window then drifts as far as the one shared error would). The length the sigma
+    is relative to is at least ``speed`` (the fixes' travel per frame): a scale gone wrong low
+    must not make its own steps sure of standing still. A zero information (a failed step) stays
+    zero: its consumer supplies the gap's own."""
     out = np.asarray(T, np.float64).copy()
     out[:3, 3] *= s
     info = np.asarray(info, np.float64)
@@ -168,8 +174,12 @@ def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min
         return out, info
     S = np.diag([1.0, 1.0, 1.0, 1.0 / s, 1.0 / s, 1.0 / s])
     inf_m = S @ info @ S
-    cov = np.linalg.pinv(inf_m, hermitian=True)
+    w, V = np.linalg.eigh(0.5 * (inf_m + inf_m.T))
+    cov = (V / np.maximum(w, 1e-12)) @ V.T  # a direction the step does not observe: ~infinite variance
     t = out[:3, 3]
+    n = float(np.linalg.norm(t))
     rel = max(rel_sigma if np.isfinite(rel_sigma) else 1.0, min_rel_sigma) * np.sqrt(max(int(shared_steps), 1))
-    cov[3:, 3:] += rel ** 2 * np.outer(t, t)  # along the step only: its direction is still measured
+    along = rel * max(n, float(speed) if np.isfinite(speed) else 0.0)
+    # along the step only: its direction is still measured (a step of no length: every way)
+    cov[3:, 3:] += along ** 2 * (np.outer(t, t) / n ** 2 if n > 1e-12 else np.eye(3))
     return out, np.linalg.inv(0.5 * (cov + cov.T))
