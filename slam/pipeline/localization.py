@@ -75,9 +75,9 @@ class Localizer:
         self.odo_failures, self.dist_since_accept, self.frames_since_accept, self.losses = 0, 0.0, 0, 0
         self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
         self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
-        self.gps = dict(gps or {})  # frame -> the query's own GpsFix (map-frame positions), or none
-        self.gps_join = GpsJoin(self.track.map_poses, axes)
-        self.metric = OnlineScale.for_session(cfg, self.gps)
+        self.gps, self.gps_join = dict(gps or {}), GpsJoin(self.track.map_poses, axes)  # frame -> own GpsFix
+        self.metric = OnlineScale.for_session(cfg, self.gps)  # a borrowed scale: travel by the map too
+        self.policy.map_travel = self.metric is not None
         self.track.new_session()
 
     local = property(lambda self: self.track.local, doc="T_chain_k of every frame (Track.local)")

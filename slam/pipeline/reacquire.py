@@ -64,7 +64,8 @@ class MatchPolicy:
         # (k, T_map_chain) implied by the recent verified matches while lost
         self.vanchors: deque = deque(maxlen=max(1, 2 * r.consistency_window_verified, r.geometric_relocalization))
         self.rejections = 0  # self-consistent contradicting matches in a row (loss evidence)
-        self.last_appearance: int | None = None  # frame of the last appearance-only constraint
+        self.last_appearance: int | None = None  # frame of the last appearance-only constraint (and its place)
+        self.last_appearance_ref, self.map_travel = 0, False
         self.rotation: tuple[int, int, np.ndarray] | None = None  # (frame, place, R_query_ref) of a rotation-only verification
         self._map_tree, self._since_map_try, self.stats = None, 0, PolicyStats()
 
@@ -214,7 +215,7 @@ class MatchPolicy:
             return self._contradicted(k, m, f"gated: {d:.1f} m from the estimate")
         # verify on the cadence, and whenever an unverified match would add nothing (none: always)
         every = 1 if tr.appearance_constraint == "none" else max(1, self.s.verification.every)
-        due = self.stats.accepted % every == 0 or self.skip_appearance(k)
+        due = self.stats.accepted % every == 0 or self.skip_appearance(k, m.ref_idx)
         verified = self._verify(frame, m.ref_idx) if due else None
         if verified is not None and not self._agrees(pred, m.ref_idx, verified):
             verified = None  # a verified pose the estimate cannot be at: the geometry is wrong, not the place
@@ -272,10 +273,10 @@ class MatchPolicy:
         tr, v = self.s.tracking, self.s.verification
         info = information_from_sigmas(np.radians(v.sigma_deg), v.sigma_m)
         T, rot = T_q_r, (self.rotation[2] if self.rotation is not None and self.rotation[:2] == (k, r) else None)
-        if T is None and rot is None and self.skip_appearance(k):
+        if T is None and rot is None and self.skip_appearance(k, r):
             return True  # an agreeing appearance match with no geometry: evidence for the state, not a factor
         if T is None and tr.appearance_constraint in ("pose", "auto"):
-            self.last_appearance, T = k, np.eye(4)  # at the place, facing its way (or turned as verified: mono)
+            self.last_appearance, self.last_appearance_ref, T = k, r, np.eye(4)  # at the place, facing its way (or turned as verified: mono)
             T[:3, :3] = np.eye(3) if rot is None else rot
             sig = tr.appearance_rot_sigma_deg if rot is None else v.sigma_deg  # place_position_sigma_m in position
             info = information_from_sigmas(np.radians(sig), self.track.backend.place_position_sigma_m)
@@ -285,15 +286,14 @@ class MatchPolicy:
         self.stats.verified += int(T_q_r is not None)
         return True
 
-    def skip_appearance(self, k: int) -> bool:
-        """Does an unverified match at frame k add no factor? Always with ``none``; with ``auto``
-        until the camera has moved appearance_spacing_m (the data's scale) since the last one:
-        until then they share one error, the offset between the views (a car: every frame; a
-        handheld camera in a kitchen: every ~35)."""
-        mode = self.s.tracking.appearance_constraint
-        if mode != "auto":
+    def skip_appearance(self, k: int, r: int) -> bool:
+        """Does an unverified match of frame k to place r add no factor? Always with ``none``; with
+        ``auto`` until the camera has moved appearance_spacing_m (the data's scale) since the last
+        one (until then they share one error, the offset between the views: a car, every frame; a
+        kitchen's handheld camera, ~35), by its chain, or, when its scale is borrowed (``map_travel``:
+        mono), by the map: a scale gone wrong low must not silence the places that would correct it."""
+        mode, last, t = self.s.tracking.appearance_constraint, self.last_appearance, self.track
+        if mode != "auto" or last is None or last >= len(t.local) or not t.in_session(last):
             return mode == "none"
-        last, t = self.last_appearance, self.track
-        if last is None or last >= len(t.local) or not t.in_session(last):
-            return False
-        return t.travelled(k, last) < self.s.tracking.appearance_spacing_m
+        on_map = np.linalg.norm(t.map_poses[r, :3, 3] - t.map_poses[self.last_appearance_ref, :3, 3]) if self.map_travel else 0.0
+        return max(t.travelled(k, last), float(on_map)) < self.s.tracking.appearance_spacing_m
