@@ -114,7 +114,14 @@ class OnlineScale:
     """The causal scale of a session's scale-free chain from its own GPS fixes: ``step`` takes the
     raw step of frame k (and its fix, if any) and returns it in metres with its information, or
     None while no window of fixes spans ``span_sigmas`` x sigma yet (the scale is unknown: the
-    caller treats the step as a gap)."""
+    caller treats the step as a gap).
+
+    A causal window is centred half its length in the past: the scale it gives for now is off by
+    how far the chain's scale moves over that lag. That is measured as it happens: the rms change
+    of log(scale) from one fix's window to the next, times sqrt(the fixes in half a window), is the
+    step's relative scale sigma when larger than the fit's own (the town's mono chain at 256x192
+    loses three quarters of its scale over two frames at a restart: the fit's residual cannot see
+    that, its successors can)."""
 
     def __init__(self, sigma_m: float, gps: dict | None = None, span_sigmas: float = 5.0) -> None:
         self.need = span_sigmas * sigma_m
@@ -126,6 +133,7 @@ class OnlineScale:
         self.scale = float("nan")
         self.rel = float("inf")
         self.span, self.speed = 1, 0.0
+        self.changes: list[float] = []  # log(scale) changes between consecutive fits
 
     def add_fix(self, k: int, position: np.ndarray) -> None:
         self.ff.append(int(k))
@@ -149,8 +157,12 @@ class OnlineScale:
         self.T = self.T @ T
         self.raw.append(self.T[:3, 3].copy())
         if self.ff and self.ff[-1] == k:
-            s, r, _, span, speed = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
+            s, r, m, span, speed = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
             if np.isfinite(s):
+                if np.isfinite(self.scale):
+                    self.changes.append(float(np.log(s / self.scale)))
+                if len(self.changes) >= 3:
+                    r = max(r, float(np.sqrt(np.mean(np.square(self.changes)) * max(m / 2.0, 1.0))))
                 self.scale, self.rel, self.span, self.speed = s, r, span, speed
         if not np.isfinite(self.scale):
             return None
