@@ -94,3 +94,27 @@ def test_online_scale_waits_for_a_window_then_gives_metres():
         out.append(np.linalg.norm(r[0][:3, 3]) / np.linalg.norm(true[k] - true[k - 1]))
     assert 0 < none_before < 20  # ~10 sigma of travel (20 m at 2.2 m a frame) before the first fit
     assert abs(np.median(out) - 1.0) < 0.12
+
+
+def test_online_scale_sigma_grows_with_its_own_innovations():
+    """A chain whose units jump 4x (a monocular restart) makes consecutive causal fits disagree:
+    the scale's sigma follows that disagreement, not the (small) residual of each fit."""
+    n = 240
+    true = np.stack([2.2 * np.arange(n), np.zeros(n), np.zeros(n)], 1)
+    units = np.where(np.arange(n) < 120, 1.0, 0.25)
+    chain = np.cumsum(np.r_[np.zeros((1, 3)), np.diff(true, axis=0) * units[1:, None]], 0)
+
+    class Fix:
+        def __init__(self, p):
+            self.position = p
+
+    sc = OnlineScale(1.0, {k: Fix(true[k]) for k in range(0, n, 4)})
+    rel = []
+    for k in range(1, n):
+        T = np.eye(4)
+        T[:3, 3] = chain[k] - chain[k - 1]
+        sc.step(k, T, np.eye(6))
+        rel.append(sc.rel)
+    steady = [r for r in rel[:110] if np.isfinite(r)]  # (inf until the first window)
+    assert len(steady) > 90 and max(steady) < 0.05  # a steady chain: exact fixes, small sigma
+    assert max(rel[120:150]) > 0.15  # after the jump the fits move, and the sigma says so (4x)
