@@ -97,24 +97,30 @@ def test_online_scale_waits_for_a_window_then_gives_metres():
 
 
 def test_online_scale_sigma_grows_with_its_own_innovations():
-    """A chain whose units jump 4x (a monocular restart) makes consecutive causal fits disagree:
-    the scale's sigma follows that disagreement, not the (small) residual of each fit."""
+    """A chain whose units decay steadily fits each short window well (small residual), but the
+    causal fit lags the decay: consecutive fits disagree, and the sigma follows that
+    disagreement. With steady units the sigma is the fit's own."""
+    from slam.pipeline.metric_scale import scale_at
+
     n = 240
-    true = np.stack([2.2 * np.arange(n), np.zeros(n), np.zeros(n)], 1)
-    units = np.where(np.arange(n) < 120, 1.0, 0.25)
-    chain = np.cumsum(np.r_[np.zeros((1, 3)), np.diff(true, axis=0) * units[1:, None]], 0)
+    true = np.stack([2.2 * np.arange(n), 0.01 * np.arange(n) ** 2, np.zeros(n)], 1)
 
     class Fix:
         def __init__(self, p):
             self.position = p
 
-    sc = OnlineScale(1.0, {k: Fix(true[k]) for k in range(0, n, 4)})
-    rel = []
-    for k in range(1, n):
-        T = np.eye(4)
-        T[:3, 3] = chain[k] - chain[k - 1]
-        sc.step(k, T, np.eye(6))
-        rel.append(sc.rel)
-    steady = [r for r in rel[:110] if np.isfinite(r)]  # (inf until the first window)
-    assert len(steady) > 90 and max(steady) < 0.05  # a steady chain: exact fixes, small sigma
-    assert max(rel[120:150]) > 0.15  # after the jump the fits move, and the sigma says so (4x)
+    for decay, expect_innovation in ((np.log(0.1), True), (0.0, False)):
+        units = np.exp(np.linspace(0.0, decay, n))
+        chain = np.cumsum(np.r_[np.zeros((1, 3)), np.diff(true, axis=0) * units[1:, None]], 0)
+        fixes = {k: Fix(true[k]) for k in range(0, n, 4)}
+        sc = OnlineScale(1.0, fixes)
+        for k in range(1, 201):
+            T = np.eye(4)
+            T[:3, 3] = chain[k] - chain[k - 1]
+            sc.step(k, T, np.eye(6))
+        ff = np.array(sorted(fixes))
+        own = scale_at(200, chain[:201], ff[ff <= 200], np.stack([fixes[k].position for k in ff[ff <= 200]]), 5.0, True)[1]
+        if expect_innovation:
+            assert sc.rel > 3.0 * own and sc.rel > 0.03, (sc.rel, own)
+        else:
+            assert sc.rel == pytest.approx(own, abs=1e-9)
