@@ -124,7 +124,7 @@ class OnlineScale:
     that, its successors can)."""
 
     def __init__(self, sigma_m: float, gps: dict | None = None, span_sigmas: float = 5.0) -> None:
-        self.need = span_sigmas * sigma_m
+        self.need, self.sigma = span_sigmas * sigma_m, sigma_m
         self.gps = dict(gps or {})  # frame -> GpsFix (map-frame position), the session's own
         self.raw: list[np.ndarray] = [np.zeros(3)]
         self.T = np.eye(4)
@@ -166,7 +166,12 @@ class OnlineScale:
                 self.scale, self.rel, self.span, self.speed = s, r, span, speed
         if not np.isfinite(self.scale):
             return None
-        return scaled_step(T, info, self.scale, self.rel, shared_steps=self.span, speed=self.speed)
+        out = scaled_step(T, info, self.scale, self.rel, shared_steps=self.span, speed=self.speed)
+        # a step longer than 5x the fixes' travel per frame (and than their sigma) is not one the
+        # vehicle made (a fit over a chain that hardly moved: the town's rain once gave 10^8 m): a gap
+        if np.linalg.norm(out[0][:3, 3]) > max(5.0 * self.speed, self.sigma):
+            return None
+        return out
 
 
 def scaled_step(T: np.ndarray, info: np.ndarray, s: float, rel_sigma: float, min_rel_sigma: float = 0.1,

@@ -124,3 +124,23 @@ def test_online_scale_sigma_grows_with_its_own_innovations():
             assert sc.rel > 3.0 * own and sc.rel > 0.03, (sc.rel, own)
         else:
             assert sc.rel == pytest.approx(own, abs=1e-9)
+
+
+def test_online_scale_refuses_a_step_the_vehicle_cannot_have_made():
+    class Fix:
+        def __init__(self, p):
+            self.position = p
+
+    true = np.stack([2.0 * np.arange(100), np.zeros(100), np.zeros(100)], 1)
+    sc = OnlineScale(1.0, {k: Fix(true[k]) for k in range(0, 100, 4)})
+    got = []
+    for k in range(1, 60):
+        T = np.eye(4)
+        T[:3, 3] = 0.5 * (true[k] - true[k - 1])
+        got.append(sc.step(k, T, np.eye(6)))
+    first = next(i for i, g in enumerate(got) if g is not None)
+    assert first == 7 and all(g is not None for g in got[first:])  # from frame 8: three fixes span 5 m
+    assert got[-1][0][0, 3] == pytest.approx(2.0)
+    T = np.eye(4)
+    T[0, 3] = 50.0  # 100 m at the fitted scale: 50 frames of travel in one
+    assert sc.step(60, T, np.eye(6)) is None
