@@ -134,6 +134,8 @@ class OnlineScale:
         self.rel = float("inf")
         self.span, self.speed = 1, 0.0
         self.changes: list[float] = []  # log(scale) changes between consecutive fits
+        if 0 in self.gps:  # frame 0 has no step (the chain starts there)
+            self.add_fix(0, self.gps[0].position)
 
     def add_fix(self, k: int, position: np.ndarray) -> None:
         self.ff.append(int(k))
