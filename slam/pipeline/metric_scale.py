@@ -118,7 +118,8 @@ class OnlineScale:
 
     A causal window is centred half its length in the past: the scale it gives for now is off by
     how far the chain's scale moves over that lag. That is measured as it happens: the rms change
-    of log(scale) from one fix's window to the next, times sqrt(the fixes in half a window), is the
+    of log(scale) from one fix's window to the next over the last two windows' worth of fixes,
+    times sqrt(the fixes in half a window), is the
     step's relative scale sigma when larger than the fit's own (the town's mono chain at 256x192
     loses three quarters of its scale over two frames at a restart: the fit's residual cannot see
     that, its successors can)."""
@@ -163,8 +164,9 @@ class OnlineScale:
             if np.isfinite(s):
                 if np.isfinite(self.scale):
                     self.changes.append(float(np.log(s / self.scale)))
-                if len(self.changes) >= 3:
-                    r = max(r, float(np.sqrt(np.mean(np.square(self.changes)) * max(m / 2.0, 1.0))))
+                recent = self.changes[-2 * m:]  # the last two windows' worth: the drift here, not the traversal's
+                if len(recent) >= 3:
+                    r = max(r, float(np.sqrt(np.mean(np.square(recent)) * max(m / 2.0, 1.0))))
                 self.scale, self.rel, self.span, self.speed = s, r, span, speed
         if not np.isfinite(self.scale):
             return None
