@@ -113,6 +113,15 @@ def planar_positions(poses: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
     return poses[:, list(axes), 3].astype(np.float32)
 
 
+def body_up(map_poses: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
+    """(3,) the map's up axis in the body frame (mean over the map's poses): the query's chain is
+    of the same body (one source, one rig), so this is its up too."""
+    up = np.zeros(3)
+    up[3 - axes[0] - axes[1]] = 1.0
+    u = np.einsum("nji,j->i", map_poses[:, :3, :3], up) if len(map_poses) else up
+    return u / max(np.linalg.norm(u), 1e-12)
+
+
 def rig_up(rig) -> np.ndarray:
     """(3,) the body's up direction when the camera is mounted level: the camera's -y (image rows
     grow downwards) through rig.T_body_left; the body's -y without a rig."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam.geometry import rotation_angle
+from slam.pipeline.adapters import body_up
 from slam.pipeline.track import State
 
 
@@ -103,15 +104,6 @@ def geometric_anchor(anchors: list[tuple[int, np.ndarray]], k: int, n: int, tran
         if np.linalg.norm(D[:3, 3]) > trans_m or np.degrees(rotation_angle(D)) > rot_deg:
             return None
     return T_new
-
-
-def body_up(map_poses: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
-    """(3,) the map's up axis in the body frame (mean over the map's poses): the query's chain is
-    of the same body (one source, one rig), so this is its up too."""
-    up = np.zeros(3)
-    up[3 - axes[0] - axes[1]] = 1.0
-    u = np.einsum("nji,j->i", map_poses[:, :3, :3], up) if len(map_poses) else up
-    return u / max(np.linalg.norm(u), 1e-12)
 
 
 def gps_anchor(chain: np.ndarray, fixes: np.ndarray, up_in_body: np.ndarray, axes: tuple[int, int],

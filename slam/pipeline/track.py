@@ -57,7 +57,7 @@ class Track:
         self.session_origin = np.eye(4)
         # the level prior (backend.level_sigma_deg): the map's up (its third axis) and the body's up
         # as the map's poses hold it (the map was built under the same prior)
-        from slam.pipeline.relocalize import body_up
+        from slam.pipeline.adapters import body_up
 
         self.up_world = np.eye(3)[3 - axes[0] - axes[1]]
         self.up_body = body_up(self.map_poses, axes)
