@@ -263,12 +263,11 @@ class MapBuilder:
             g.add_gps(gps_measurement(0, k, fix, b.gps_sigma_m))
             n_gps += 1
         if b.level_sigma_deg is not None:  # the world's up: GPS's third axis, else the first body's up
-            up = rig_up(self.ds.rig)
+            up_body = up = rig_up(self.ds.rig)
             if has_gps:
-                up = np.zeros(3)
-                up[3 - sum(planar_axes(np.stack([f.position for f in fixes.values()])))] = 1.0
+                up = np.eye(3)[3 - sum(planar_axes(np.stack([f.position for f in fixes.values()])))]
             for k in range(self.n):
-                g.add_attitude(NodeKey(0, k), up, rig_up(self.ds.rig), np.radians(b.level_sigma_deg))
+                g.add_attitude(NodeKey(0, k), up, up_body, np.radians(b.level_sigma_deg))
         for lc in loops:
             T = None if lc.get("T_i_j") is None else np.asarray(lc["T_i_j"], dtype=np.float64)
             g.add_place_constraint(PlaceConstraint(

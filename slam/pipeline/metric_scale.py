@@ -62,11 +62,12 @@ def similarity_scale(chain_pts: np.ndarray, fix_pts: np.ndarray) -> tuple[float,
     return s, float(np.sqrt(sig2 / max(s * s * va, 1e-18)))
 
 
-def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float, causal: bool,
+def scale_at(k: int, Pf: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float, causal: bool,
              min_fixes: int = 3) -> tuple[float, float, int, int, float]:
     """(scale, relative sigma, fixes used, frames spanned, GPS travel per frame) at frame k: the
-    window of fixes (frames ``ff`` sorted, positions G) grows around k (causal: fixes at frames <= k
-    only) until they span ``need_m``; (nan, inf, 0, 0, nan) without ``min_fixes`` of them."""
+    window of fixes (frames ``ff`` sorted, positions G, the chain's positions at those frames Pf)
+    grows around k (causal: fixes at frames <= k only) until they span ``need_m``; (nan, inf, 0, 0,
+    nan) without ``min_fixes`` of them."""
     hi = int(np.searchsorted(ff, k, side="right"))  # fixes at frames <= k: [0, hi)
     lo_i, hi_i = hi, hi  # the window [lo_i, hi_i) of fix indices
     while True:
@@ -82,7 +83,7 @@ def scale_at(k: int, P: np.ndarray, ff: np.ndarray, G: np.ndarray, need_m: float
     m = hi_i - lo_i
     if m < min_fixes:
         return float("nan"), float("inf"), 0, 0, float("nan")
-    s, r = similarity_scale(P[ff[lo_i:hi_i]], G[lo_i:hi_i])
+    s, r = similarity_scale(Pf[lo_i:hi_i], G[lo_i:hi_i])
     span = int(ff[hi_i - 1] - ff[lo_i]) + 1
     speed = float(np.linalg.norm(np.diff(G[lo_i:hi_i], axis=0), axis=1).sum()) / max(span - 1, 1)
     return (s, r, m, span, speed) if np.isfinite(s) and s > 0 else (float("nan"), float("inf"), 0, 0, float("nan"))
@@ -101,7 +102,7 @@ def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.n
     scale, rel, cnt, span = np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, int), np.ones(n, int)
     speed = np.zeros(n)
     for k in range(n):
-        scale[k], rel[k], cnt[k], span[k], speed[k] = scale_at(k, P, ff, G, span_sigmas * sigma_m, causal)
+        scale[k], rel[k], cnt[k], span[k], speed[k] = scale_at(k, P[ff], ff, G, span_sigmas * sigma_m, causal)
     good = np.flatnonzero(np.isfinite(scale))
     if len(good) and len(good) < n:
         near = good[np.clip(np.searchsorted(good, np.arange(n)), 0, len(good) - 1)]
@@ -127,10 +128,10 @@ class OnlineScale:
     def __init__(self, sigma_m: float, gps: dict | None = None, span_sigmas: float = 5.0) -> None:
         self.need, self.sigma = span_sigmas * sigma_m, sigma_m
         self.gps = dict(gps or {})  # frame -> GpsFix (map-frame position), the session's own
-        self.raw: list[np.ndarray] = [np.zeros(3)]
-        self.T = np.eye(4)
-        self.ff: list[int] = []
+        self.T = np.eye(4)  # the raw chain's pose at the latest frame
+        self.ff: list[int] = []  # the frames with a fix, their fixes, and the raw chain's positions there
         self.G: list[np.ndarray] = []
+        self.Pf: list[np.ndarray] = []
         self.scale = float("nan")
         self.rel = float("inf")
         self.span, self.speed = 1, 0.0
@@ -139,8 +140,10 @@ class OnlineScale:
             self.add_fix(0, self.gps[0].position)
 
     def add_fix(self, k: int, position: np.ndarray) -> None:
+        """The fix of frame k, the latest frame the chain has reached."""
         self.ff.append(int(k))
         self.G.append(np.asarray(position, np.float64))
+        self.Pf.append(self.T[:3, 3].copy())
 
     @staticmethod
     def for_session(cfg, gps: dict | None) -> "OnlineScale | None":
@@ -155,12 +158,10 @@ class OnlineScale:
         return OnlineScale(cfg.slam.backend.gps_sigma_m, gps)
 
     def step(self, k: int, T: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        self.T = self.T @ T
         if k in self.gps:
             self.add_fix(k, self.gps[k].position)
-        self.T = self.T @ T
-        self.raw.append(self.T[:3, 3].copy())
-        if self.ff and self.ff[-1] == k:
-            s, r, m, span, speed = scale_at(k, np.stack(self.raw), np.array(self.ff), np.stack(self.G), self.need, True)
+            s, r, m, span, speed = scale_at(k, np.stack(self.Pf), np.array(self.ff), np.stack(self.G), self.need, True)
             if np.isfinite(s):
                 if np.isfinite(self.scale):
                     self.changes.append(float(np.log(s / self.scale)))

@@ -101,9 +101,8 @@ class MapStructure:
                  cache: int = 64) -> None:
         self.ref, self.P, self.rig, self.baseline_m = ref, np.asarray(map_poses, np.float64), rig, float(baseline_m)
         self.params = {k: v for k, v in params.items() if k in ("features",)}
-        self._cache: dict[int, tuple[np.ndarray, int]] = {}
+        self._cache: dict[int, np.ndarray] = {}  # reference frame -> its map depth
         self._size = cache
-        self.points: list[int] = []  # triangulated points per frame made (metrics)
 
     def _partners(self, r: int, max_frames: int = 50) -> list[int]:
         """The first map frame before r and the first after it (along the traversal, at most
@@ -129,15 +128,14 @@ class MapStructure:
         if name is None:
             return replace(f, images=images)
         if r not in self._cache:
-            depth, n = np.zeros(np.asarray(f.images[name]).shape[:2]), 0
+            depth = np.zeros(np.asarray(f.images[name]).shape[:2])
             B = self.rig.T_body_left
             for j in self._partners(int(r)):  # the union of both sides' points (KLT keeps a side's share)
                 T_other = inverse(self.P[j] @ B) @ (self.P[r] @ B)  # camera r -> camera j
-                d, m = triangulated_depth(f.images[name], self.ref(j).images[name], self.rig.left.K, T_other, **self.params)
-                depth, n = np.where(depth > 0, depth, d), n + m
+                d, _ = triangulated_depth(f.images[name], self.ref(j).images[name], self.rig.left.K, T_other, **self.params)
+                depth = np.where(depth > 0, depth, d)
             if len(self._cache) >= self._size:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[int(r)] = (depth, n)
-            self.points.append(n)
-        images[MAP_DEPTH] = self._cache[int(r)][0]
+            self._cache[int(r)] = depth
+        images[MAP_DEPTH] = self._cache[int(r)]
         return replace(f, images=images)

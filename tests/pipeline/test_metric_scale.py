@@ -119,7 +119,7 @@ def test_online_scale_sigma_grows_with_its_own_innovations():
             T[:3, 3] = chain[k] - chain[k - 1]
             sc.step(k, T, np.eye(6))
         ff = np.array(sorted(fixes))
-        own = scale_at(200, chain[:201], ff[ff <= 200], np.stack([fixes[k].position for k in ff[ff <= 200]]), 5.0, True)[1]
+        own = scale_at(200, chain[ff[ff <= 200]], ff[ff <= 200], np.stack([fixes[k].position for k in ff[ff <= 200]]), 5.0, True)[1]
         if expect_innovation:
             assert sc.rel > 3.0 * own and sc.rel > 0.03, (sc.rel, own)
         else:
