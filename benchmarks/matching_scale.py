@@ -207,7 +207,7 @@ def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: i
     out = {"method": method, "frames": frames, "seconds": round(seconds, 2), "index_build_seconds": round(build_s, 2),
            "ms_per_query": round(1e3 * (seconds - build_s) / frames, 4), "peak_rss_mb": round(_peak_rss_mb(), 1),
            "train_seconds": round(train_s, 2), "dim": dim, "ds": 1 if method == "single-faiss" else ds,
-           "threads": threads, "params": params, "nlist": index.nlist, "nprobe": index.nprobe,
+           "threads": threads, "params": params, "index": index.describe(), "nlist": index.nlist, "nprobe": index.nprobe,
            "index_mb": round(index.nbytes / 2**20, 1), "exact_sample": len(ends),
            "top1_agreement": round(float(np.mean(top.idx[ends, 0] == ex.idx[:, 0])), 4),
            "top1_hit_rate": round(float(np.mean(top.idx[:, 0] == np.arange(frames))), 4),
@@ -288,7 +288,7 @@ def _faiss_search_only(method: str, frames: int, dim: int, threads: int, seed: i
             "ms_per_query": round(1e3 * batch_s / sample, 3), "ms_per_live_query": round(1e3 * live_s, 3),
             "exact_ms_per_query": round(1e3 * exact_s / sample, 3), "exact_ratio": round(exact_s / batch_s, 2),
             "top1_agreement": round(float(np.mean(got[:, 0] == want[:, 0])), 4),
-            "top1_hit_rate": round(float(np.mean(got[:, 0] == s)), 4), "nlist": index.nlist, "nprobe": index.nprobe,
+            "top1_hit_rate": round(float(np.mean(got[:, 0] == s)), 4), "index": index.describe(), "nlist": index.nlist, "nprobe": index.nprobe,
             "index_mb": round(index.nbytes / 2**20, 1), "peak_rss_mb": round(_peak_rss_mb(), 1),
             "seconds": round(batch_s, 2)}
 

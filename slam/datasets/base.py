@@ -65,6 +65,13 @@ class Dataset(abc.ABC):
     def timestamps(self) -> np.ndarray:
         """(N,) float64 seconds, without loading any image."""
 
+    def read(self, index: int, sensors: tuple[str, ...] | None = None) -> Frame:
+        """Frame ``index`` with at least the images named in ``sensors`` (None: everything, as
+        ``self[index]``). A loader that can skip the others (a renderer, a decoder) overrides it:
+        a reference frame read for verification needs one image and its depth, not the stereo
+        partner or the LiDAR scan."""
+        return self[index]
+
     def __iter__(self) -> Iterator[Frame]:
         for i in range(len(self)):
             yield self[i]

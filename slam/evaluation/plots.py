@@ -49,9 +49,13 @@ def plot_trajectory_top_down(
     if est is not None:
         ax.plot(est.positions[:, a], est.positions[:, b], "C3", lw=1.4, label="estimate")
     if links is not None and len(links):
-        for seg in links:
-            ax.plot(seg[:, a], seg[:, b], "g-", lw=0.5, alpha=0.5)
-        ax.plot([], [], "g-", lw=0.5, label="place constraints")
+        from matplotlib.collections import LineCollection
+
+        # one artist for all the segments: one ax.plot each made the draw (and the legend's "best"
+        # placement, which scans every line) cost ~2 s at 400 constraints
+        ax.add_collection(LineCollection([np.asarray(seg)[:, [a, b]] for seg in links], colors="g",
+                                         linewidths=0.5, alpha=0.5, label="place constraints"))
+        ax.autoscale_view()
     ax.set_xlabel(f"{names[a]} [m]")
     ax.set_ylabel(f"{names[b]} [m]")
     ax.set_aspect("equal", adjustable="datalim")

@@ -101,7 +101,10 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
         verifier = Verifier.for_dataset(query_ds, v.params, not mono)
         if verifier is not None:
             ref_ds = smap.open_reference(cfg)
-            ref_frame = lambda r: ref_ds[int(r)]  # noqa: E731
+            # what verification reads of a reference frame: its place image, and its depth
+            # unless the map's own structure stands in for it (mono)
+            want = tuple(s for s in ref_ds.sensors if s in ("left", "rgb") or (s == "depth" and not mono))
+            ref_frame = lambda r: ref_ds.read(int(r), want or None)  # noqa: E731
             if mono:
                 ref_frame = MapStructure(ref_frame, smap.poses, query_ds.rig, v.params,
                                          cfg.session.relocalization.consistency_m).frame

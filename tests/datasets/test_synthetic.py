@@ -56,6 +56,17 @@ def test_frame_contract(day):
     assert L.std() > 30 and (D == 0).any() and (D > 0).mean() > 0.5  # textured, some sky
 
 
+def test_read_renders_only_the_sensors_asked_for(night):
+    """Dataset.read: a reference frame read for verification (one image and its depth) is the
+    full frame's, without the right view or the scan."""
+    full, part = night[5], night.read(5, ("left", "depth"))
+    assert set(part.images) == {"left", "depth"} and part.points is None
+    np.testing.assert_array_equal(part.images["left"], full.images["left"])
+    np.testing.assert_array_equal(part.images["depth"], full.images["depth"])
+    assert set(night.read(5, ("right",)).images) == {"right"}
+    np.testing.assert_array_equal(night.read(5).images["right"], full.images["right"])
+
+
 def _checker_world() -> World:
     """One wall at x = 10 m facing -x, textured with 64-texel checker squares."""
     S = tx.TILE

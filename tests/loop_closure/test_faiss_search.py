@@ -17,6 +17,7 @@ from loop_closure.single import SingleFrame  # noqa: E402
 
 # above MIN_IVF_PLACES, so the inverted lists and 4-bit codes are what is tested, not a flat scan
 PLACES = 2000
+STRUCTURES = ("hnsw", "ivfpq")
 
 
 def _route(n: int, d: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -36,20 +37,33 @@ def test_auto_is_exact_below_its_threshold_and_faiss_above():
         SingleFrame(search="faiss", search_params={"probes": 3})
 
 
-def test_single_frame_faiss_gives_the_exact_top1():
+def test_auto_structure_is_a_graph_up_to_its_threshold():
+    from loop_closure.search import HNSW_MAX_PLACES
+
+    cfg = SearchConfig(mode="faiss")
+    assert cfg.structure_for(HNSW_MAX_PLACES) == "hnsw" and cfg.structure_for(HNSW_MAX_PLACES + 1) == "ivfpq"
+    assert SearchConfig(structure="ivfpq").structure_for(10) == "ivfpq"
+    with pytest.raises(ValueError, match="structure must be"):
+        SearchConfig(structure="lsh")
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_single_frame_faiss_gives_the_exact_top1(structure):
     ref, query = _route(PLACES, 48, 0)
-    exact, fast = SingleFrame(search="exact"), SingleFrame(search="faiss")
+    exact, fast = SingleFrame(search="exact"), SingleFrame(search="faiss", search_params={"structure": structure})
     exact.fit(ref)
     fast.fit(ref)
     te, tf = exact.match_topk(query, k=3), fast.match_topk(query, k=3)
     np.testing.assert_array_equal(tf.idx[:, 0], te.idx[:, 0])
     np.testing.assert_allclose(tf.confidence, te.confidence, rtol=1e-5)  # rescored exactly: the same cosine
-    assert fast.place_index().nlist > 1
+    index = fast.place_index()
+    assert index.structure == structure and (index.nlist > 1) == (structure == "ivfpq")
     m = fast.query(QueryWindow(query[5:6], None, 5))
     assert (m.ref_idx, m.query_idx) == (int(te.idx[5, 0]), 5)
 
 
-def test_bias_is_folded_in():
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_bias_is_folded_in(structure):
     """Rows of unequal norms and a bias that changes the argmax: the index follows s = w . q + b."""
     rng = np.random.default_rng(1)
     w = (rng.standard_normal((PLACES, 32)) * rng.uniform(0.5, 2.0, (PLACES, 1))).astype(np.float32)
@@ -64,9 +78,9 @@ def test_bias_is_folded_in():
     assert np.all(np.isin(want[:, 0], rival)) and np.all(want[:, 0] != unbiased[:, 0])
     # every list probed: what is tested is the folding (and the codes + exact rescoring), not how
     # well the lists steer a MIPS with unequal norms (see loop_closure.search)
-    cfg = SearchConfig(mode="faiss", nprobe=64, candidates=64)
+    cfg = SearchConfig(mode="faiss", nprobe=64, candidates=64, structure=structure)
     idx = InnerProductIndex(w, bias, cfg)
-    assert 1 < idx.nlist <= 64
+    assert idx.structure == "hnsw" or 1 < idx.nlist <= 64
     got, got_s = idx.search(q, 2)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_allclose(got_s, want_s, rtol=1e-5)
@@ -74,15 +88,16 @@ def test_bias_is_folded_in():
     np.testing.assert_array_equal(InnerProductIndex(w, None, cfg).search(q, 1)[0], unbiased)
 
 
-def _deepseqslam(search: str):
+def _deepseqslam(search: str, structure: str = "auto"):
     from loop_closure.deepseqslam import DeepSeqSLAM
 
-    return DeepSeqSLAM(ds=3, hidden=64, whiten=None, seed=0, search=search)
+    return DeepSeqSLAM(ds=3, hidden=64, whiten=None, seed=0, search=search, search_params={"structure": structure})
 
 
-def test_deepseqslam_faiss_gives_the_exact_top1_and_a_bounded_confidence():
+@pytest.mark.parametrize("structure", STRUCTURES)
+def test_deepseqslam_faiss_gives_the_exact_top1_and_a_bounded_confidence(structure):
     ref, query = _route(PLACES, 24, 2)
-    exact, fast = _deepseqslam("exact"), _deepseqslam("faiss")
+    exact, fast = _deepseqslam("exact"), _deepseqslam("faiss", structure)
     exact.fit(ref)
     fast.fit(ref)
     te, tf = exact.match_topk(query, k=1), fast.match_topk(query, k=1)
@@ -116,7 +131,9 @@ def test_deepseqslam_index_follows_the_head_bias():
     """A bias written into the trained head after the index was built: the index is rebuilt and the
     bias is folded in (the winning place changes)."""
     ref, query = _route(PLACES, 24, 4)
-    fast = _deepseqslam("faiss")
+    # the lists: one place whose bias dwarfs every w . q is an isolated point of the reduced
+    # space, which a graph's greedy search reaches from only some queries (loop_closure.search)
+    fast = _deepseqslam("faiss", "ivfpq")
     fast.fit(ref)
     before = fast.match_topk(query[:40], k=1).idx[:, 0]
     with torch.no_grad():
@@ -143,7 +160,7 @@ def test_benchmarks_print_their_faiss_records():
     (r,) = rows(["benchmarks/matching_scale.py", "--json", "--frames", "1500", "--dim", "32", "--pca", "0",
                  "--methods", "single-faiss", "--exact-sample", "300", "--threads", "1"])
     assert r["exact_sample"] == 300 and r["top1_agreement"] >= 0.95 and r["index_build_seconds"] > 0
-    assert r["nlist"] > 1 and r["exact_ratio"] > 0 and r["peak_rss_mb"] > 0
+    assert r["index"].startswith("HNSW32,Flat") and r["exact_ratio"] > 0 and r["peak_rss_mb"] > 0
     (q,) = rows(["benchmarks/deepseqslam_query.py", "--places", "80", "--frames", "30", "--hidden", "64", "--ds", "4",
                  "--dim", "32", "--check"])
     assert q["same_top1_as_match_topk"] and q["max_abs_confidence_diff"] < 1e-4 and q["ms_per_query_median"] > 0

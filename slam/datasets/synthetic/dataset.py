@@ -126,16 +126,25 @@ class SyntheticDataset(Dataset):
         return cond.apply_condition(condition, vb, info, self.rig.left.K, self.world, pano, rng)
 
     def __getitem__(self, index: int) -> Frame:
+        return self.read(index)
+
+    def read(self, index: int, sensors: tuple[str, ...] | None = None) -> Frame:
+        """Only the views ``sensors`` asks for are rendered (``depth`` is the left view's;
+        ``points`` the LiDAR scan, when the dataset has one); None: all of them."""
         i = self._check(index)
+        want = set(self.sensors) | {"points"} if sensors is None else set(sensors)
         images: dict[str, np.ndarray] = {}
         for cam in ("left", "right"):
+            if cam not in want and not (cam == "left" and "depth" in want):
+                continue
             vb, info = self.view(i, cam)
-            images[cam] = self._appearance(vb, info, i, cam, self.condition)
-            if cam == "left":
+            if cam in want:
+                images[cam] = self._appearance(vb, info, i, cam, self.condition)
+            if cam == "left" and "depth" in want:
                 images["depth"] = vb.depth
         T = self.path.poses[i]
         points = None
-        if self.lidar:
+        if self.lidar and "points" in want:
             rng = np.random.default_rng([self.seed, 40, condition_id(self.condition), i])
             points = lidar_scan(self.world, T, rng=rng)
         return Frame(i, float(self.path.timestamps[i]), images, points, self._fix(i), T.copy())
