@@ -20,6 +20,7 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 FEATURES = ("orb", "sift")
+MAX_FEATURES = 3000  # keypoints detected per image
 
 
 @dataclass(frozen=True)
@@ -49,32 +50,79 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return img
 
 
-def match_features(query_image: np.ndarray, ref_image: np.ndarray, features: str = "orb",
-                   max_features: int = 3000, ratio: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
-    """Ratio-test matches -> pixel coordinates pts_query (M, 2), pts_ref (M, 2) float64."""
+@dataclass(frozen=True)
+class ImageFeatures:
+    """The keypoints of one image as ``verify`` matches them, computed once and kept (a map keeps
+    its keyframes' features, as ORB-SLAM's keyframes keep their descriptors).
+
+    pts: (M, 2) float32 pixel coordinates (OpenCV's own keypoint precision); desc: (M, D)
+    descriptors (ORB: uint8 bits; SIFT: OpenCV's integer-valued floats, held as uint8, exactly);
+    depth: (M,) metres at each keypoint's pixel (0 = unknown), or None; features: the detector."""
+
+    pts: np.ndarray
+    desc: np.ndarray
+    depth: np.ndarray | None = None
+    features: str = "orb"
+
+    def __len__(self) -> int:
+        return len(self.pts)
+
+
+def extract_features(image: np.ndarray, features: str = "orb", max_features: int = MAX_FEATURES,
+                     depth: np.ndarray | None = None) -> ImageFeatures:
+    """Keypoints and descriptors of ``image`` (and the depth image's value at each, when given)."""
+    det, _ = _detector(features, max_features)
+    kp, desc = det.detectAndCompute(_grey(image), None)
+    pts = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
+    if desc is None:
+        desc = np.zeros((0, 32 if features == "orb" else 128), np.uint8)
+    elif desc.dtype != np.uint8 and len(desc) and np.all(desc == np.round(desc)) and desc.min() >= 0 and desc.max() <= 255:
+        desc = desc.astype(np.uint8)  # SIFT's floats are whole numbers in 0..255: a quarter of the bytes
+    z = None
+    if depth is not None:
+        d = np.asarray(depth, np.float64)
+        z = np.zeros(len(pts), np.float32)
+        u, v = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
+        inside = (u >= 0) & (u < d.shape[1]) & (v >= 0) & (v < d.shape[0])
+        zi = d[v[inside], u[inside]]
+        z[inside] = np.where(np.isfinite(zi), zi, 0.0)
+    return ImageFeatures(pts, desc, z, features)
+
+
+def _as_features(x, features: str, max_features: int, depth: np.ndarray | None = None) -> ImageFeatures:
+    if isinstance(x, ImageFeatures):
+        if x.features != features:
+            raise ValueError(f"features computed with {x.features!r}, verification asks for {features!r}")
+        return x
+    return extract_features(x, features, max_features, depth)
+
+
+def _match(fq: ImageFeatures, fr: ImageFeatures, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio-test matches as keypoint indices (iq, ir)."""
     import cv2
 
-    det, norm = _detector(features, max_features)
-    kq, dq = det.detectAndCompute(_grey(query_image), None)
-    kr, dr = det.detectAndCompute(_grey(ref_image), None)
-    if dq is None or dr is None or len(kq) < 2 or len(kr) < 2:
-        return np.zeros((0, 2)), np.zeros((0, 2))
+    if len(fq) < 2 or len(fr) < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    norm = cv2.NORM_HAMMING if fq.features == "orb" else cv2.NORM_L2
+    dq, dr = (f.desc if fq.features == "orb" else f.desc.astype(np.float32) for f in (fq, fr))
     pairs = cv2.BFMatcher(norm).knnMatch(dq, dr, k=2)
     good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < ratio * p[1].distance]
-    pq = np.array([kq[m.queryIdx].pt for m in good], np.float64).reshape(-1, 2)
-    pr = np.array([kr[m.trainIdx].pt for m in good], np.float64).reshape(-1, 2)
-    return pq, pr
+    return np.array([m.queryIdx for m in good], int), np.array([m.trainIdx for m in good], int)
 
 
-def _backproject(pts: np.ndarray, depth: np.ndarray, K: np.ndarray, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (M, 2) + depth image (H, W) metres -> 3-D points (M, 3) and a validity mask."""
-    u = np.round(pts[:, 0]).astype(int)
-    v = np.round(pts[:, 1]).astype(int)
-    h, w = depth.shape[:2]
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    z = np.zeros(len(pts))
-    z[inside] = depth[v[inside], u[inside]]
-    ok = inside & np.isfinite(z) & (z > 0) & (z < max_depth)
+def match_features(query_image, ref_image, features: str = "orb",
+                   max_features: int = MAX_FEATURES, ratio: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio-test matches -> pixel coordinates pts_query (M, 2), pts_ref (M, 2) float64; either
+    side an image or its ``ImageFeatures``."""
+    fq, fr = _as_features(query_image, features, max_features), _as_features(ref_image, features, max_features)
+    iq, ir = _match(fq, fr, ratio)
+    return fq.pts[iq].astype(np.float64).reshape(-1, 2), fr.pts[ir].astype(np.float64).reshape(-1, 2)
+
+
+def _lift(pts: np.ndarray, z: np.ndarray, K: np.ndarray, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (M, 2) at depths z (M,) -> 3-D points (M, 3) and a validity mask."""
+    z = np.asarray(z, np.float64)
+    ok = np.isfinite(z) & (z > 0) & (z < max_depth)
     x = (pts[:, 0] - K[0, 2]) / K[0, 0] * z
     y = (pts[:, 1] - K[1, 2]) / K[1, 1] * z
     return np.c_[x, y, z], ok
@@ -102,21 +150,25 @@ def verify(
     """Relative pose T_ref_query of two views of one place, or a rejection.
 
     query_image, ref_image: (H, W) or (H, W, 3) uint8 from cameras with the same intrinsics K
-    (3, 3); ref_depth / query_depth: optional (H, W) float metres aligned with that image (0 or
-    NaN = unknown); min_inliers: fewer RANSAC inliers reject the match.
+    (3, 3), or their ``ImageFeatures`` (``extract_features``, same detector; with its ``depth``
+    the side needs no depth image); ref_depth / query_depth: optional (H, W) float metres aligned
+    with that image (0 or NaN = unknown); min_inliers: fewer RANSAC inliers reject the match.
     """
     import cv2
 
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
         raise ValueError(f"K must be 3x3, got {K.shape}")
-    pq, pr = match_features(query_image, ref_image, features, ratio=ratio)
+    fq = _as_features(query_image, features, MAX_FEATURES, query_depth)
+    fr = _as_features(ref_image, features, MAX_FEATURES, ref_depth)
+    iq, ir = _match(fq, fr, ratio)
+    pq, pr = fq.pts[iq].astype(np.float64).reshape(-1, 2), fr.pts[ir].astype(np.float64).reshape(-1, 2)
     if len(pq) < max(min_inliers, 8):
         return VerificationResult(None, 0, False, f"{len(pq)} feature matches < {max(min_inliers, 8)}")
-    for depth, pts3_from, pts2_to, invert in ((ref_depth, pr, pq, True), (query_depth, pq, pr, False)):
-        if depth is None:
+    for f, i, pts3_from, pts2_to, invert in ((fr, ir, pr, pq, True), (fq, iq, pq, pr, False)):
+        if f.depth is None:
             continue
-        X, ok = _backproject(pts3_from, np.asarray(depth, np.float64), K, max_depth)
+        X, ok = _lift(pts3_from, f.depth[i], K, max_depth)
         if ok.sum() < max(min_inliers, 6):
             continue
         found, rvec, tvec, inl = cv2.solvePnPRansac(

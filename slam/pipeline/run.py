@@ -89,11 +89,11 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     from slam.pipeline.prefetch import Prefetch
     from slam.pipeline.verify import Verifier
 
-    ref_frame = verifier = None
+    ref_frame = verifier = ref_store = None
     v = cfg.session.verification
     if v.enabled:
         from slam.odometry_run import MONOCULAR_SOURCES
-        from slam.pipeline.verify import MapStructure
+        from slam.pipeline.verify import MapStructure, ReferenceFeatures
 
         # a monocular session's sensor is its one camera: no depth image in the verification; the
         # reference frames carry the map's own structure instead (two map keyframes, their map poses)
@@ -108,6 +108,10 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             if mono:
                 ref_frame = MapStructure(ref_frame, smap.poses, query_ds.rig, v.params,
                                          cfg.session.relocalization.consistency_m).frame
+            kept = ReferenceFeatures.file_for(smap.dir, verifier, "map structure" if mono else "sensor depth",
+                                              smap.poses if mono else None)
+            ref_store = ReferenceFeatures(ref_frame, verifier, kept, ref_ds.timestamps)
+            ref_frame = ref_store.frame
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier, ref_frame, positions_abs,
                     query_fixes(cfg, smap.dir, query_ds, frames))
@@ -131,6 +135,8 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
                     progress("localize", k + 1, frames, out.state.value)
     finally:
         loop.close()
+        if ref_store is not None:
+            ref_store.save()  # also after an error: the features extracted so far are kept
     trace = loop.trace()
     trace.overlapped_seconds = {**ahead.timing(), **loop.overlapped.to_json()}
     return trace

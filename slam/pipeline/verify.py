@@ -16,6 +16,8 @@ from slam.pipeline.adapters import place_image_name
 log = logging.getLogger(__name__)
 
 MAP_DEPTH = "map_depth"  # a reference frame's depth triangulated from the map (not a sensor's)
+FEATURES_KEY = "verification_features"  # a reference frame's kept ImageFeatures (no image read)
+FEATURES_VERSION = 1  # of the stored features file (bump when extraction changes)
 
 
 @dataclass(frozen=True)
@@ -60,16 +62,36 @@ class Verifier:
         # float depth is metres (the Frame contract); integer depth is in rig.depth_scale units
         return d.astype(np.float64) if d.dtype.kind == "f" else d.astype(np.float64) / self.rig.depth_scale
 
+    @property
+    def features(self) -> str:
+        return str(self.params.get("features", "orb"))
+
+    def reference_features(self, ref: Frame):
+        """``loop_closure.verification.ImageFeatures`` of a reference frame (its place image, with
+        its depth or the map's), as ``verify`` would compute them; None without a place image."""
+        from loop_closure.verification import extract_features
+
+        name = place_image_name(ref)
+        if name is None:
+            return None
+        return extract_features(ref.images[name], self.features, depth=self._depth(ref))
+
     def verify(self, query: Frame, ref: Frame) -> Verification | None:
-        """None: rejected. Otherwise a Verification (metric pose when a depth image exists)."""
+        """None: rejected. Otherwise a Verification (metric pose when a depth image exists). ``ref``
+        may carry its kept features (``FEATURES_KEY``, ``ReferenceFeatures``) instead of images."""
         from loop_closure.verification import verify
 
         name = place_image_name(query)
-        if name is None or name not in ref.images:
+        ref_image, ref_depth = ref.images.get(FEATURES_KEY), None
+        if ref_image is None:
+            if name is None or name not in ref.images:
+                return None
+            ref_image, ref_depth = ref.images[name], self._depth(ref)
+        elif name is None:
             return None
         try:
-            res = verify(query.images[name], ref.images[name], self.rig.left.K,
-                         ref_depth=self._depth(ref), query_depth=self._depth(query), **self.params)
+            res = verify(query.images[name], ref_image, self.rig.left.K,
+                         ref_depth=ref_depth, query_depth=self._depth(query), **self.params)
         except TypeError as exc:
             from slam.errors import ConfigError
 
@@ -139,3 +161,101 @@ class MapStructure:
             self._cache[int(r)] = depth
         images[MAP_DEPTH] = self._cache[int(r)]
         return replace(f, images=images)
+
+
+class ReferenceFeatures:
+    """Reference frames for verification whose features are kept in the map folder: ``frame(r)``
+    reads (renders, decodes) and extracts reference frame r once, ever; later sessions in the
+    same map get a Frame holding only its features (``FEATURES_KEY``), with no image read. A
+    map keeps its keyframes' descriptors, as ORB-SLAM's does.
+
+    read(r): the reference Frame r (``MapStructure.frame`` for a monocular session); verifier:
+    the session's ``Verifier``; path: the features file (None: kept for this session only);
+    timestamps: the reference's (N,). ``save`` writes what this session added (atomically; a
+    file that does not read is warned about and rebuilt, never trusted)."""
+
+    def __init__(self, read, verifier: Verifier, path, timestamps: np.ndarray) -> None:
+        from pathlib import Path
+
+        self.read, self.verifier, self.ts = read, verifier, np.asarray(timestamps)
+        self.path = None if path is None else Path(path)
+        self._feats: dict[int, object] = {}
+        self._added = 0
+        self.hits = 0
+        if self.path is not None and self.path.exists():
+            try:
+                self._feats = _read_features(self.path, verifier.features)
+            except (OSError, ValueError, KeyError) as exc:
+                log.warning("%s: unreadable (%s); the reference features are extracted again", self.path, exc)
+
+    @staticmethod
+    def file_for(map_dir, verifier: Verifier, source: str, map_poses: np.ndarray | None = None) -> "object":
+        """The features file of a map folder for this verifier: one per detector, depth source
+        (sensor or map structure) and camera (K); with ``map_poses`` (the map structure's depth
+        is triangulated from them) one per map geometry too."""
+        import hashlib
+        from pathlib import Path
+
+        from slam.pipeline.stages import fingerprint
+
+        geometry = None if map_poses is None else hashlib.sha256(np.ascontiguousarray(map_poses, np.float64)).hexdigest()
+        key = fingerprint(FEATURES_VERSION, verifier.features, source, np.round(verifier.rig.left.K, 6).tolist(), geometry)
+        return Path(map_dir) / f"verification_features-{key}.npz"
+
+    def frame(self, r: int) -> Frame:
+        r = int(r)
+        f = self._feats.get(r)
+        if f is not None:
+            self.hits += 1
+            return Frame(r, float(self.ts[r]), {FEATURES_KEY: f})
+        ref = self.read(r)
+        f = self.verifier.reference_features(ref)
+        if f is None:
+            return ref
+        self._feats[r] = f
+        self._added += 1
+        from dataclasses import replace
+
+        return replace(ref, images={**ref.images, FEATURES_KEY: f})
+
+    def save(self) -> None:
+        if self.path is None or not self._added:
+            return
+        _write_features(self.path, self._feats)
+        log.info("%s: %d reference frames' features (%d new)", self.path.name, len(self._feats), self._added)
+        self._added = 0
+
+
+def _write_features(path, feats: dict) -> None:
+    """One .npz: the frames, the offsets of their keypoints and all keypoints concatenated."""
+    from slam.fileio import atomic_path
+
+    frames = np.array(sorted(feats), np.int64)
+    fs = [feats[int(r)] for r in frames]
+    off = np.concatenate([[0], np.cumsum([len(f) for f in fs])]).astype(np.int64)
+    dim = fs[0].desc.shape[1] if fs else 0
+    has_depth = np.array([f.depth is not None for f in fs], bool)
+    arrays = dict(
+        version=np.array(FEATURES_VERSION), features=np.array(fs[0].features if fs else ""),
+        frames=frames, offsets=off, has_depth=has_depth,
+        pts=np.concatenate([f.pts for f in fs]) if fs else np.zeros((0, 2), np.float32),
+        desc=np.concatenate([f.desc for f in fs]) if fs else np.zeros((0, dim), np.uint8),
+        depth=np.concatenate([f.depth if f.depth is not None else np.zeros(len(f), np.float32) for f in fs])
+        if fs else np.zeros(0, np.float32))
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def _read_features(path, features: str) -> dict:
+    from loop_closure.verification import ImageFeatures
+
+    with np.load(path, allow_pickle=False) as z:
+        if int(z["version"]) != FEATURES_VERSION or str(z["features"]) not in ("", features):
+            raise ValueError(f"version {int(z['version'])} / {z['features']}, expected {FEATURES_VERSION} / {features}")
+        frames, off, hd = z["frames"], z["offsets"], z["has_depth"]
+        pts, desc, depth = z["pts"], z["desc"], z["depth"]
+        if len(off) != len(frames) + 1 or off[-1] != len(pts) or len(desc) != len(pts) or len(depth) != len(pts):
+            raise ValueError("inconsistent keypoint counts")
+    return {int(r): ImageFeatures(pts[a:b], desc[a:b], depth[a:b] if hd[i] else None, features)
+            for i, (r, a, b) in enumerate(zip(frames, off[:-1], off[1:]))}

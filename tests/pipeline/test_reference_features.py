@@ -1,0 +1,58 @@
+"""Reference features kept in the map folder (``slam.pipeline.verify.ReferenceFeatures``): a later
+session verifies against them without reading (rendering) the reference frame, and gets the very
+pose the images give; a file that does not read is rebuilt, never trusted. Real OpenCV SIFT on the
+rendered town."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slam.datasets.registry import open_sequence
+
+
+@pytest.fixture(scope="module")
+def day():
+    return open_sequence("synthetic-day", width=256, height=192, frames=40, lidar=False)
+
+
+def test_kept_features_verify_like_the_images_and_skip_the_read(day, tmp_path, caplog):
+    from loop_closure.verification import extract_features
+    from slam.pipeline.verify import FEATURES_KEY, ReferenceFeatures, Verifier
+
+    v = Verifier(day.rig, {"features": "sift", "min_inliers": 13})
+    reads: list[int] = []
+
+    def read(r):
+        reads.append(int(r))
+        return day.read(int(r), ("left", "depth"))
+
+    q, r = day[21], 20  # one frame on: the same place seen again
+    direct = v.verify(q, day[r])  # the images, as before features were kept
+    assert direct is not None and direct.T_query_ref is not None
+    path = ReferenceFeatures.file_for(tmp_path, v, "sensor depth")
+    first = ReferenceFeatures(read, v, path, day.timestamps)
+    got = v.verify(q, first.frame(r))
+    np.testing.assert_allclose(got.T_query_ref, direct.T_query_ref, atol=1e-9)
+    assert reads == [r] and got.inliers == direct.inliers
+    first.save()
+    assert path.exists()
+    # SIFT's float descriptors are whole numbers: kept as uint8, exactly
+    f = extract_features(day[r].images["left"], "sift")
+    assert f.desc.dtype == np.uint8 and len(f) > 50
+
+    later = ReferenceFeatures(read, v, path, day.timestamps)
+    frame = later.frame(r)
+    assert set(frame.images) == {FEATURES_KEY} and reads == [r] and later.hits == 1  # no read
+    again = v.verify(q, frame)
+    np.testing.assert_allclose(again.T_query_ref, direct.T_query_ref, atol=1e-9)
+    assert again.inliers == direct.inliers
+    # another camera (K) or depth source is another file
+    assert ReferenceFeatures.file_for(tmp_path, v, "map structure", np.eye(4)[None]) != path
+
+    path.write_bytes(b"not an npz")
+    with caplog.at_level("WARNING"):
+        rebuilt = ReferenceFeatures(read, v, path, day.timestamps)
+    assert "unreadable" in caplog.text
+    rebuilt.frame(r)
+    assert reads == [r, r]  # extracted again, not trusted
