@@ -16,12 +16,16 @@ class PlaceMatch:
     ref_idx: index of the matched reference frame (place).
     score: confidence, higher is more confident (comparable within one method).
     alternatives: the next-best places, best first (as many as the window asked for, less one).
+    scores: (N,) float32 scores of every place, as a row of ``match`` gives them, when the window
+      asked for them (``QueryWindow.scores``) and the recognizer has them at no extra search
+      (else None): a session keeps them for its score-matrix plot instead of matching again.
     """
 
     query_idx: int
     ref_idx: int
     score: float
     alternatives: tuple[int, ...] = ()
+    scores: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -33,12 +37,14 @@ class QueryWindow:
       GPS, odometry relative to the window start, map-frame estimate).
     query_idx: index of the newest frame.
     candidates: how many places the caller wants ranked (the best one and its alternatives).
+    scores: the caller also wants every place's score (``PlaceMatch.scores``), where cheap.
     """
 
     descriptors: np.ndarray
     positions: np.ndarray | None
     query_idx: int
     candidates: int = 1
+    scores: bool = False
 
 
 @runtime_checkable
@@ -72,10 +78,10 @@ class Descriptor(Protocol):
     def compute(self, image: np.ndarray) -> np.ndarray: ...
 
 
-def ranked_match(window: QueryWindow, idx, confidence: float) -> PlaceMatch:
+def ranked_match(window: QueryWindow, idx, confidence: float, scores: np.ndarray | None = None) -> PlaceMatch:
     """The PlaceMatch of a query window from its ranked places ``idx`` (best first)."""
     idx = [int(i) for i in np.asarray(idx).ravel()[: max(1, window.candidates)]]
-    return PlaceMatch(int(window.query_idx), idx[0], float(confidence), tuple(idx[1:]))
+    return PlaceMatch(int(window.query_idx), idx[0], float(confidence), tuple(idx[1:]), scores)
 
 
 def best_matches(scores: np.ndarray) -> list[PlaceMatch]:

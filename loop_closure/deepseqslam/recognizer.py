@@ -371,7 +371,13 @@ class DeepSeqSLAM:
         raw = d.astype(np.float64) if p is None else np.concatenate([d.astype(np.float64), p], axis=1)
         h = self._inference().stream(self.ds).state(raw, self._gate_inputs)
         idx, prob = self._head_search(h, max(1, window.candidates))
-        return ranked_match(window, idx[0], float(prob[0, 0]))
+        row = None
+        if window.scores and self._search_config().resolve(self.places) == "exact":
+            import torch
+
+            with torch.no_grad():  # N x H more, next to the search's own N x H: the row match() gives
+                row = torch.softmax(self.net.head(h), dim=1)[0].cpu().numpy()
+        return ranked_match(window, idx[0], float(prob[0, 0]), row)
 
     def _gate_inputs(self, raw: np.ndarray):
         """Gate pre-activations (n, 4H) torch of frames' raw inputs (n, D [+ 2 positions]): what

@@ -37,7 +37,7 @@ from slam.pipeline.outputs import PlaceMatchRecord
 from slam.pipeline.reacquire import CANDIDATE_POOL, MatchPolicy
 from slam.pipeline.relocalize import GpsJoin
 from slam.pipeline.settings import EffectiveConfig, fallback_information
-from slam.pipeline.trace import FrameOutcome, LoopTrace
+from slam.pipeline.trace import SCORE_ROWS_MAX, FrameOutcome, LoopTrace, stacked_rows
 from slam.pipeline.timing import StageClock
 from slam.pipeline.track import State, Track
 
@@ -78,6 +78,7 @@ class Localizer:
         self.gps, self.gps_join = dict(gps or {}), GpsJoin(self.track.map_poses, axes)  # frame -> own GpsFix
         self.metric = OnlineScale.for_session(cfg, self.gps)  # a borrowed scale: travel by the map too
         self.policy.map_travel = self.metric is not None
+        self.score_rows = False  # windows ask for every place's score (SessionLoop: for its plot)
         self.track.new_session()
 
     local = property(lambda self: self.track.local, doc="T_chain_k of every frame (Track.local)")
@@ -199,7 +200,7 @@ class Localizer:
         """The last ds frames' descriptors, frame k's (not stored yet) last."""
         lo, v = max(0, k - self.ds + 1), self.s.relocalization.verify_candidates
         return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k,
-                           CANDIDATE_POOL * v if v > 1 else 1)
+                           CANDIDATE_POOL * v if v > 1 else 1, self.score_rows)
 
     def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
         """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state."""
@@ -255,6 +256,8 @@ class SessionLoop:
         self._pool = ThreadPoolExecutor(1, "slam-recognizer") if parallel and not localizer.uses_positions else None
         self.overlapped = StageClock()  # the recognizer's own time in its thread
         self.stopped: dict | None = None  # {frame, error}: set by the caller when a step failed
+        localizer.score_rows = frames * len(localizer.track.map_poses) <= SCORE_ROWS_MAX
+        self.rows: list = []  # each frame's PlaceMatch.scores (None: the recognizer gave none)
 
     def _query(self, k: int, d: np.ndarray) -> PlaceMatch | None:
         with self.overlapped("recognizer"):
@@ -283,6 +286,7 @@ class SessionLoop:
             self.online[k], self.claimed[k] = out.pose, out.claimed
         self.sigma[k], self.k = out.sigma_m, k + 1
         self.state.append((out.state.value, out.session))
+        self.rows.append(None if out.match is None else out.match.scores)
         return out
 
     def trace(self) -> LoopTrace:
@@ -296,4 +300,4 @@ class SessionLoop:
         return LoopTrace(self.timestamps[:n], self.online[:n], self.claimed[:n], np.stack(loc.local[:n]),
                          [r for r in self.records if r.query_idx < n], self.sigma[:n], self.state[:n],
                          time.perf_counter() - self._t0, self.odo_ok[:n], fused, np.stack(loc.desc[:n]), pos, vars(st),
-                         self.clock.to_json(), stopped=self.stopped)
+                         self.clock.to_json(), stopped=self.stopped, score_rows=stacked_rows(self.rows[:n]))

@@ -139,7 +139,9 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
 
 def score_matrix(smap, trace) -> np.ndarray | None:
     """The recognizer's full score matrix over the query's descriptors, with the position input it
-    saw in the loop (for the plot; the loop itself queried one window at a time)."""
+    saw in the loop (for the plot): the rows the loop's own queries gave, else matched again."""
+    if trace.score_rows is not None:
+        return trace.score_rows
     try:
         return smap.recognizer.match(trace.descriptors, trace.positions)
     except (ValueError, MemoryError) as exc:

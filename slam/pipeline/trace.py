@@ -9,6 +9,17 @@ from typing import Any
 import numpy as np
 
 
+# the loop keeps every frame's score row (for the score-matrix plot) up to this many scores (80 MB)
+SCORE_ROWS_MAX = 20_000_000
+
+
+def stacked_rows(rows: list) -> np.ndarray | None:
+    """(M, N) float32 of the frames' score rows, or None unless every frame has one."""
+    if not rows or any(r is None for r in rows):
+        return None
+    return np.stack(rows).astype(np.float32, copy=False)
+
+
 @dataclass
 class LoopTrace:
     """Per-frame products of the loop: (M,) arrays / lists, M the frames processed."""
@@ -29,6 +40,7 @@ class LoopTrace:
     stage_seconds: dict[str, Any] = field(default_factory=dict)  # the loop's StageClock
     overlapped_seconds: dict[str, Any] = field(default_factory=dict)  # work beside the loop (prefetch thread)
     stopped: dict[str, Any] | None = None  # {frame, error} when the loop could not go on (frames before it kept)
+    score_rows: np.ndarray | None = None  # (M, N) every place's score per frame, as the loop's recognizer gave them
 
     def odometry_steps(self) -> np.ndarray:
         """(M, 4, 4) T_{k-1}_k of the odometry chain (identity at frame 0)."""

@@ -49,6 +49,25 @@ def test_streamed_queries_equal_the_batch_match(frame):
         assert (stream.primed, stream.advanced) == (1, len(query) - 1)
 
 
+@pytest.mark.parametrize("frame", [None, "absolute"])
+def test_streamed_score_rows_are_the_match_rows(frame):
+    """QueryWindow.scores: each live query's row of every place's score is match()'s row (what a
+    session keeps for its score-matrix plot instead of matching the traversal again)."""
+    ref, query, xy = _route()
+    rec = DeepSeqSLAM(ds=5, hidden=96, whiten=None, seed=1, position_frame=frame, epochs=2, imprint=True)
+    rec.fit(ref, None if frame is None else xy)
+    pos = None if frame is None else xy + 3.0
+    want = rec.match(query, pos)
+    rows = []
+    for k in range(len(query)):
+        lo = max(0, k - rec.ds + 1)
+        m = rec.query(QueryWindow(query[lo:k + 1], None if pos is None else pos[lo:k + 1], k, scores=True))
+        assert m.scores is not None and m.scores.shape == (len(ref),) and int(np.argmax(m.scores)) == m.ref_idx
+        rows.append(m.scores)
+    np.testing.assert_allclose(np.stack(rows), want, rtol=1e-4, atol=1e-6)
+    assert rec.query(QueryWindow(query[:5], None if pos is None else pos[:5], 4)).scores is None  # not asked
+
+
 def test_stream_state_equals_window_states_and_restarts_on_a_jump():
     """The hidden state itself (not only the argmax), a jump in the traversal (re-primed), and a
     refit (new weights: no stale stream)."""
