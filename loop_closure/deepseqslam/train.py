@@ -191,19 +191,24 @@ def set_forget_bias(net: DeepSeqNet, value: float) -> None:
 
 @torch.no_grad()
 def imprint(net: DeepSeqNet, bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormalizer | None,
-            ds: int, dev: torch.device, scale: float) -> None:
+            ds: int, dev: torch.device, scale: float) -> torch.Tensor:
     """Weight imprinting (Qi, Brown & Lowe, CVPR 2018): row j of the classifier = the normalised
     hidden state of reference window j (averaged over the bank's copies), bias 0. The network then
     starts as a nearest-template matcher over window embeddings, which generalises across
-    conditions far better than a classifier fitted to one example per place; training refines it."""
+    conditions far better than a classifier fitted to one example per place; training refines it.
+    Returns the clean copy's window states (N, H) (``train_accuracy`` of an untrained imprint)."""
     n = bank.shape[1]
     acc = torch.zeros(n, net.cfg.hidden, device=dev)
+    clean = torch.empty(n, net.cfg.hidden, device=dev)
     for copy in range(bank.shape[0]):
         for a, _, h in window_state_blocks(net, bank[copy], positions, norm, ds, dev):
             acc[a:a + len(h)] += torch.nn.functional.normalize(h, dim=1)
+            if copy == 0:
+                clean[a:a + len(h)] = h
     w = torch.nn.functional.normalize(acc, dim=1)
     net.head.weight.copy_(w * scale)
     net.head.bias.zero_()
+    return clean
 
 
 def _atomic_save(obj: dict, path: Path) -> None:
@@ -232,24 +237,29 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
         set_forget_bias(net, cfg.forget_bias)
     if cfg.position_gain > 0 and positions is not None and norm is not None and norm.frame == "absolute":
         position_ridges(net, positions, norm, cfg.position_gain, cfg.seed)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    start, history = 0, []
+    # made when there is an epoch to run: an imprinted fit (0 epochs) needs none, and the first
+    # optimizer of a process imports torch._dynamo (~3 s of a cold `slam run` here)
+    make_opt = lambda: torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)  # noqa: E731
+    opt, start, history = None, 0, []
     ckdir = Path(cfg.checkpoint_dir) if cfg.checkpoint_dir else None
     if ckdir is not None and cfg.resume and (ckdir / "last.pt").exists():
         ck = torch.load(ckdir / "last.pt", map_location=dev, weights_only=False)
         if ck["model_config"] != mcfg.to_json():
             raise ValueError(f"{ckdir / 'last.pt'}: checkpoint is for a different network {ck['model_config']}")
         net.load_state_dict(ck["model"])
+        opt = make_opt()
         opt.load_state_dict(ck["optimizer"])
         start, history = int(ck["epoch"]), list(ck["history"])
         log.info("resumed from %s at epoch %d", ckdir / "last.pt", start)
+    clean = None
     if cfg.imprint and start == 0:
-        imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale)
+        clean = imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale)
     model = net
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[dev.index] if dev.type == "cuda" else None)
     t0 = time.perf_counter()
     for epoch in range(start, cfg.epochs):
+        opt = opt or make_opt()
         # Seeded per epoch (not per run) so that a resumed run draws what the full run would have.
         rng = np.random.default_rng([cfg.seed, epoch])
         torch.manual_seed(cfg.seed * 100003 + epoch)
@@ -288,7 +298,11 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
             _atomic_save(state, ckdir / "last.pt")
             for old in sorted(ckdir.glob("epoch_*.pt"))[: -max(1, cfg.keep_checkpoints)]:
                 old.unlink()
-    acc = train_accuracy(net, bank[0], positions, norm, ds, dev)
+    if clean is not None and start == cfg.epochs:  # nothing trained after imprinting: its states stand
+        with torch.no_grad():
+            acc = float((net.head(clean).argmax(dim=1).cpu().numpy() == np.arange(n)).mean())
+    else:
+        acc = train_accuracy(net, bank[0], positions, norm, ds, dev)
     result = TrainResult(max(start, cfg.epochs), history[-1] if history else float("nan"), acc,
                          time.perf_counter() - t0, history)
     return net, result

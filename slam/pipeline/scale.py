@@ -123,13 +123,14 @@ def constant_velocity_errors(poses: np.ndarray, ok: np.ndarray | None = None, st
                 break
             G, A = G @ v, A @ rel[j]
             E = np.linalg.solve(A, G)
-            err_r[n].append(Rotation.from_matrix(E[:3, :3]).magnitude())
+            err_r[n].append(E[:3, :3])  # one batched Rotation per n below (per matrix: ~2 s a map)
             err_t[n].append(float(np.linalg.norm(E[:3, 3])))
     if not err_r[0]:
         return (), ()
+    err_r = [Rotation.from_matrix(np.stack(r)).magnitude() if r else [] for r in err_r]
     out_r, out_t = [], []
     for n in range(steps):  # a stretch too short for n guesses: the last measured growth goes on
-        if err_r[n]:
+        if len(err_r[n]):
             out_r.append(float(np.percentile(err_r[n], q)))
             out_t.append(float(np.percentile(err_t[n], q)))
         else:
