@@ -109,7 +109,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
                 ref_frame = MapStructure(ref_frame, smap.poses, query_ds.rig, v.params,
                                          cfg.session.relocalization.consistency_m).frame
             kept = ReferenceFeatures.file_for(smap.dir, verifier, "map structure" if mono else "sensor depth",
-                                              smap.poses if mono else None)
+                                              smap.descriptors, *([smap.poses] if mono else []))
             ref_store = ReferenceFeatures(ref_frame, verifier, kept, ref_ds.timestamps)
             ref_frame = ref_store.frame
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)

@@ -189,17 +189,21 @@ class ReferenceFeatures:
                 log.warning("%s: unreadable (%s); the reference features are extracted again", self.path, exc)
 
     @staticmethod
-    def file_for(map_dir, verifier: Verifier, source: str, map_poses: np.ndarray | None = None) -> "object":
+    def file_for(map_dir, verifier: Verifier, source: str, *map_arrays: np.ndarray) -> "object":
         """The features file of a map folder for this verifier: one per detector, depth source
-        (sensor or map structure) and camera (K); with ``map_poses`` (the map structure's depth
-        is triangulated from them) one per map geometry too."""
+        (sensor or map structure), camera (K) and the digest of ``map_arrays`` (the map's place
+        descriptors, which change with its images; and its poses where the map structure's depth
+        is triangulated from them), so a rebuilt map never reads another map's features."""
         import hashlib
         from pathlib import Path
 
         from slam.pipeline.stages import fingerprint
 
-        geometry = None if map_poses is None else hashlib.sha256(np.ascontiguousarray(map_poses, np.float64)).hexdigest()
-        key = fingerprint(FEATURES_VERSION, verifier.features, source, np.round(verifier.rig.left.K, 6).tolist(), geometry)
+        digest = hashlib.sha256()
+        for a in map_arrays:
+            digest.update(np.ascontiguousarray(a).tobytes())
+        key = fingerprint(FEATURES_VERSION, verifier.features, source, np.round(verifier.rig.left.K, 6).tolist(),
+                          digest.hexdigest())
         return Path(map_dir) / f"verification_features-{key}.npz"
 
     def frame(self, r: int) -> Frame:

@@ -30,7 +30,8 @@ def test_kept_features_verify_like_the_images_and_skip_the_read(day, tmp_path, c
     q, r = day[21], 20  # one frame on: the same place seen again
     direct = v.verify(q, day[r])  # the images, as before features were kept
     assert direct is not None and direct.T_query_ref is not None
-    path = ReferenceFeatures.file_for(tmp_path, v, "sensor depth")
+    D = np.arange(12.0).reshape(3, 4)  # stands for the map's place descriptors
+    path = ReferenceFeatures.file_for(tmp_path, v, "sensor depth", D)
     first = ReferenceFeatures(read, v, path, day.timestamps)
     got = v.verify(q, first.frame(r))
     np.testing.assert_allclose(got.T_query_ref, direct.T_query_ref, atol=1e-9)
@@ -47,8 +48,10 @@ def test_kept_features_verify_like_the_images_and_skip_the_read(day, tmp_path, c
     again = v.verify(q, frame)
     np.testing.assert_allclose(again.T_query_ref, direct.T_query_ref, atol=1e-9)
     assert again.inliers == direct.inliers
-    # another camera (K) or depth source is another file
-    assert ReferenceFeatures.file_for(tmp_path, v, "map structure", np.eye(4)[None]) != path
+    # another depth source, or a map of other images (descriptors) is another file
+    assert ReferenceFeatures.file_for(tmp_path, v, "map structure", D, np.eye(4)[None]) != path
+    assert ReferenceFeatures.file_for(tmp_path, v, "sensor depth", D + 1) != path
+    assert ReferenceFeatures.file_for(tmp_path, v, "sensor depth", D.copy()) == path
 
     path.write_bytes(b"not an npz")
     with caplog.at_level("WARNING"):
