@@ -179,8 +179,10 @@ def _swap_in(tmp: Path, path: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def load_map(path: Path | str, verify_checksums: bool = True) -> MapData:
-    """Read a map folder; raises MapFormatError for a missing, other-version, truncated or corrupt map."""
+def load_map(path: Path | str, verify_checksums: bool = True, cloud: bool = True) -> MapData:
+    """Read a map folder; raises MapFormatError for a missing, other-version, truncated or corrupt map.
+    cloud False: the point cloud is not read (``MapData.cloud`` None; its file is still checked),
+    for a reader that needs only poses and descriptors (reading it imports open3d, ~1.3 s)."""
     from backend.point_cloud import read_ply
 
     path = Path(path)
@@ -224,7 +226,7 @@ def load_map(path: Path | str, verify_checksums: bool = True) -> MapData:
             features=feats,
             place_model=None if pm is None else PlaceModelRef(pm["checkpoint"], pm.get("config", {})),
             metadata=meta.get("metadata", {}),
-            cloud=read_ply(path / "cloud.ply") if (path / "cloud.ply").is_file() else None,
+            cloud=read_ply(path / "cloud.ply") if cloud and (path / "cloud.ply").is_file() else None,
         )
     except (KeyError, ValueError) as exc:
         raise MapFormatError(path, f"inconsistent map contents: {exc}") from exc

@@ -183,7 +183,7 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
     except (ValueError, KeyError, TypeError) as exc:
         raise MapError(f"{meta_path}: unreadable ({type(exc).__name__}: {exc}); rebuild the map with `slam map`") from None
     try:
-        data = load_map(Path(map_dir) / STORE)
+        data = load_map(Path(map_dir) / STORE, cloud=False)  # the session reads no cloud (the viewer its own)
     except MapFormatError as exc:
         raise MapError(str(exc)) from None
     poses = np.asarray(data.poses, dtype=np.float64)

@@ -172,7 +172,10 @@ class ReferenceFeatures:
     read(r): the reference Frame r (``MapStructure.frame`` for a monocular session); verifier:
     the session's ``Verifier``; path: the features file (None: kept for this session only);
     timestamps: the reference's (N,). ``save`` writes what this session added (atomically; a
-    file that does not read is warned about and rebuilt, never trusted)."""
+    file that does not read is warned about and rebuilt, never trusted). Not the map store's own
+    ``features.npz`` (``backend.map_store.KeyframeFeatures``): that is written whole with the map
+    and checksummed in its map.json, for every keyframe (~10 s more per cold build here); this file
+    grows with the frames sessions actually verify."""
 
     def __init__(self, read, verifier: Verifier, path, timestamps: np.ndarray) -> None:
         from pathlib import Path

@@ -47,6 +47,8 @@ def test_round_trip(tmp_path):
         assert np.array_equal(a.keypoints, b.keypoints) and np.array_equal(a.descriptors, b.descriptors)
         assert np.array_equal(a.points3d, b.points3d)
     assert np.allclose(back.cloud.points, m.cloud.points) and np.allclose(back.cloud.colors, m.cloud.colors, atol=1 / 255)
+    bare = load_map(path, cloud=False)  # a reader of poses and descriptors only
+    assert bare.cloud is None and np.array_equal(bare.poses, m.poses)
 
 
 def test_overwrite_is_atomic_and_leaves_no_temp(tmp_path):
