@@ -21,6 +21,14 @@ log = logging.getLogger(__name__)
 
 FEATURES = ("orb", "sift")
 MAX_FEATURES = 3000  # keypoints detected per image
+# Fewer keypoints than one per KEYPOINT_CELL_PX^2 pixels: the detector is asked again at half its
+# contrast (SIFT) / FAST threshold (ORB), up to DETECT_RETRIES times, as ORB-SLAM falls back from
+# its FAST threshold 20 to 7 in cells that find too few corners. Measured on the town at 256 x 192
+# (mono rain session, 67 correct matches): day views give 220-400 SIFT keypoints at OpenCV's 0.04,
+# rain views 32-73, so a match had 14 feature matches (median) and 1 in 67 verified metrically;
+# at 0.02 / 0.01 the rain views match 29 / 37 and 7 / 9 of 67 verify metrically (46-47 by rotation).
+KEYPOINT_CELL_PX = 16
+DETECT_RETRIES = 2
 
 
 @dataclass(frozen=True)
@@ -71,8 +79,7 @@ class ImageFeatures:
 def extract_features(image: np.ndarray, features: str = "orb", max_features: int = MAX_FEATURES,
                      depth: np.ndarray | None = None) -> ImageFeatures:
     """Keypoints and descriptors of ``image`` (and the depth image's value at each, when given)."""
-    det, _ = _detector(features, max_features)
-    kp, desc = det.detectAndCompute(_grey(image), None)
+    kp, desc = _detect(_grey(image), features, max_features, describe=True)
     pts = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
     if desc is None:
         desc = np.zeros((0, 32 if features == "orb" else 128), np.uint8)
@@ -192,14 +199,30 @@ def verify(
     return VerificationResult(_pose(R, t / max(np.linalg.norm(t), 1e-12)), int(n), False, f"essential matrix, {n} inliers")
 
 
-def _detector(features: str, max_features: int):
+def _detector(features: str, max_features: int, strictness: float = 1.0):
+    """The detector at ``strictness`` x OpenCV's default threshold (SIFT contrast 0.04, ORB FAST 20)."""
     import cv2
 
     if features == "orb":
-        return cv2.ORB_create(nfeatures=max_features), cv2.NORM_HAMMING
+        return cv2.ORB_create(nfeatures=max_features, fastThreshold=max(1, int(round(20 * strictness)))), cv2.NORM_HAMMING
     if features == "sift":
-        return cv2.SIFT_create(nfeatures=max_features), cv2.NORM_L2
+        return cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.04 * strictness), cv2.NORM_L2
     raise ValueError(f"unknown features {features!r}; choose from {', '.join(FEATURES)}")
+
+
+def _detect(grey: np.ndarray, features: str, max_features: int, describe: bool = False):
+    """Keypoints (and descriptors with ``describe``) of a grey image, the threshold lowered while
+    too few are found (``KEYPOINT_CELL_PX``): a dim (night) or veiled (rain, snow) view keeps
+    enough keypoints to match, a textured one is detected as OpenCV would by default."""
+    want = grey.shape[0] * grey.shape[1] / KEYPOINT_CELL_PX ** 2
+    strictness = 1.0
+    for _ in range(DETECT_RETRIES + 1):
+        det, _ = _detector(features, max_features, strictness)
+        kp, desc = det.detectAndCompute(grey, None) if describe else (det.detect(grey, None), None)
+        if len(kp) >= want:
+            break
+        strictness /= 2
+    return kp, desc
 
 
 def triangulated_depth(image: np.ndarray, other_image: np.ndarray, K: np.ndarray, T_other_image: np.ndarray,
@@ -222,8 +245,7 @@ def triangulated_depth(image: np.ndarray, other_image: np.ndarray, K: np.ndarray
     ga, gb = _grey(image), _grey(other_image)
     h, w = ga.shape[:2]
     depth = np.zeros((h, w))
-    det, _ = _detector(features, max_features)
-    kp = det.detect(ga, None)
+    kp, _ = _detect(ga, features, max_features)
     if len(kp) < 8:
         return depth, 0
     pa = np.array([k.pt for k in kp], np.float32).reshape(-1, 1, 2)

@@ -55,7 +55,8 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # scale 5, loops 3, graph 6: a scale-free (mono) chain is put in metres by the GPS first; loops 3:
     # a monocular map verifies by the essential matrix (no depth image)
     StageSpec("scale", 5, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
-    StageSpec("loops", 3, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
+    # loops v4: verification's detector lowers its threshold on views with too few keypoints
+    StageSpec("loops", 4, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),
     # graph v2: failed steps never surer than the first guess
     StageSpec("graph", 6, ("slam.backend", "session.loss.fallback_rot_sigma_rad", "session.loss.fallback_trans_sigma_m",

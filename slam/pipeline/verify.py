@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 
 MAP_DEPTH = "map_depth"  # a reference frame's depth triangulated from the map (not a sensor's)
 FEATURES_KEY = "verification_features"  # a reference frame's kept ImageFeatures (no image read)
-FEATURES_VERSION = 1  # of the stored features file (bump when extraction changes)
+FEATURES_VERSION = 2  # of the stored features file (bump when extraction changes; 2: the adaptive threshold)
 
 
 @dataclass(frozen=True)

@@ -81,3 +81,26 @@ def test_pnp_with_depth_on_a_synthetic_textured_plane(rng):
 def test_bad_k():
     with pytest.raises(ValueError, match="3x3"):
         verify(np.zeros((10, 10), np.uint8), np.zeros((10, 10), np.uint8), np.eye(4))
+
+
+@pytest.mark.parametrize("features", ["sift", "orb"])
+def test_detector_lowers_its_threshold_on_a_veiled_view(features):
+    """A textured view is detected as OpenCV's default detector would; the same view veiled (its
+    contrast cut to a tenth, as rain or night dims it) falls below one keypoint per
+    KEYPOINT_CELL_PX^2 at the default threshold and is detected again, less strictly."""
+    import cv2
+
+    from loop_closure.verification import KEYPOINT_CELL_PX, MAX_FEATURES, _detector, extract_features
+
+    rng = np.random.default_rng(0)
+    tex = cv2.GaussianBlur(rng.integers(0, 256, (192, 256)).astype(np.uint8), (0, 0), 1.5)
+    tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
+    want = tex.size / KEYPOINT_CELL_PX ** 2
+    det, _ = _detector(features, MAX_FEATURES)
+    default = det.detect(tex, None)
+    assert len(default) >= want
+    np.testing.assert_allclose(extract_features(tex, features).pts, [k.pt for k in default])
+    veiled = (118 + (tex.astype(np.float32) - 128) * 0.1).astype(np.uint8)
+    assert len(det.detect(veiled, None)) < want
+    got = extract_features(veiled, features)
+    assert len(got) > len(det.detect(veiled, None)) and len(got) >= 0.5 * want
