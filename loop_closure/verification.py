@@ -200,13 +200,14 @@ def verify(
 
 
 def _detector(features: str, max_features: int, strictness: float = 1.0):
-    """The detector at ``strictness`` x OpenCV's default threshold (SIFT contrast 0.04, ORB FAST 20)."""
+    """The detector at ``strictness`` x OpenCV's default threshold (SIFT contrast 0.04, ORB FAST 20);
+    ``_match`` picks the matching norm from the features' kind."""
     import cv2
 
     if features == "orb":
-        return cv2.ORB_create(nfeatures=max_features, fastThreshold=max(1, int(round(20 * strictness)))), cv2.NORM_HAMMING
+        return cv2.ORB_create(nfeatures=max_features, fastThreshold=max(1, int(round(20 * strictness))))
     if features == "sift":
-        return cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.04 * strictness), cv2.NORM_L2
+        return cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.04 * strictness)
     raise ValueError(f"unknown features {features!r}; choose from {', '.join(FEATURES)}")
 
 
@@ -217,7 +218,7 @@ def _detect(grey: np.ndarray, features: str, max_features: int, describe: bool =
     want = grey.shape[0] * grey.shape[1] / KEYPOINT_CELL_PX ** 2
     strictness = 1.0
     for _ in range(DETECT_RETRIES + 1):
-        det, _ = _detector(features, max_features, strictness)
+        det = _detector(features, max_features, strictness)
         kp, desc = det.detectAndCompute(grey, None) if describe else (det.detect(grey, None), None)
         if len(kp) >= want:
             break
@@ -226,7 +227,7 @@ def _detect(grey: np.ndarray, features: str, max_features: int, describe: bool =
 
 
 def triangulated_depth(image: np.ndarray, other_image: np.ndarray, K: np.ndarray, T_other_image: np.ndarray,
-                       features: str = "orb", max_features: int = 3000, reproj_px: float = 2.0,
+                       features: str = "orb", max_features: int = MAX_FEATURES, reproj_px: float = 2.0,
                        min_parallax_deg: float = 1.0, max_depth: float = 80.0, fb_px: float = 1.0,
                        ) -> tuple[np.ndarray, int]:
     """A sparse depth image (H, W) float64 metres for ``image`` (0 = unknown) from the known

@@ -101,8 +101,9 @@ def window_scales(chain: np.ndarray, fix_frames: np.ndarray, fix_positions: np.n
     ff, G = ff[order], np.asarray(fix_positions, np.float64)[order]
     scale, rel, cnt, span = np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, int), np.ones(n, int)
     speed = np.zeros(n)
+    Pf = P[ff]  # the chain at the fixes (one gather, not one per frame)
     for k in range(n):
-        scale[k], rel[k], cnt[k], span[k], speed[k] = scale_at(k, P[ff], ff, G, span_sigmas * sigma_m, causal)
+        scale[k], rel[k], cnt[k], span[k], speed[k] = scale_at(k, Pf, ff, G, span_sigmas * sigma_m, causal)
     good = np.flatnonzero(np.isfinite(scale))
     if len(good) and len(good) < n:
         near = good[np.clip(np.searchsorted(good, np.arange(n)), 0, len(good) - 1)]

@@ -117,14 +117,12 @@ class MapStructure:
 
     ref(r): the reference Frame r; map_poses (N, 4, 4) body poses; baseline_m: the wanted
     distance between two keyframes (the data's scale: the consistency span, a quarter of the scene
-    depth: farther, KLT loses a forward-moving camera's points)."""
+    depth: farther, KLT loses a forward-moving camera's points). Nothing is cached here: a session
+    reads it through ``ReferenceFeatures``, which keeps each frame's features once extracted."""
 
-    def __init__(self, ref, map_poses: np.ndarray, rig: StereoRig, params: dict, baseline_m: float,
-                 cache: int = 64) -> None:
+    def __init__(self, ref, map_poses: np.ndarray, rig: StereoRig, params: dict, baseline_m: float) -> None:
         self.ref, self.P, self.rig, self.baseline_m = ref, np.asarray(map_poses, np.float64), rig, float(baseline_m)
         self.params = {k: v for k, v in params.items() if k in ("features",)}
-        self._cache: dict[int, np.ndarray] = {}  # reference frame -> its map depth
-        self._size = cache
 
     def _partners(self, r: int, max_frames: int = 50) -> list[int]:
         """The first map frame before r and the first after it (along the traversal, at most
@@ -149,17 +147,13 @@ class MapStructure:
         images = {k: v for k, v in f.images.items() if k not in ("depth", "right")}
         if name is None:
             return replace(f, images=images)
-        if r not in self._cache:
-            depth = np.zeros(np.asarray(f.images[name]).shape[:2])
-            B = self.rig.T_body_left
-            for j in self._partners(int(r)):  # the union of both sides' points (KLT keeps a side's share)
-                T_other = inverse(self.P[j] @ B) @ (self.P[r] @ B)  # camera r -> camera j
-                d, _ = triangulated_depth(f.images[name], self.ref(j).images[name], self.rig.left.K, T_other, **self.params)
-                depth = np.where(depth > 0, depth, d)
-            if len(self._cache) >= self._size:
-                self._cache.pop(next(iter(self._cache)))
-            self._cache[int(r)] = depth
-        images[MAP_DEPTH] = self._cache[int(r)]
+        depth = np.zeros(np.asarray(f.images[name]).shape[:2])
+        B = self.rig.T_body_left
+        for j in self._partners(int(r)):  # the union of both sides' points (KLT keeps a side's share)
+            T_other = inverse(self.P[j] @ B) @ (self.P[r] @ B)  # camera r -> camera j
+            d, _ = triangulated_depth(f.images[name], self.ref(j).images[name], self.rig.left.K, T_other, **self.params)
+            depth = np.where(depth > 0, depth, d)
+        images[MAP_DEPTH] = depth
         return replace(f, images=images)
 
 

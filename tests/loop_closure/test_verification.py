@@ -96,7 +96,7 @@ def test_detector_lowers_its_threshold_on_a_veiled_view(features):
     tex = cv2.GaussianBlur(rng.integers(0, 256, (192, 256)).astype(np.uint8), (0, 0), 1.5)
     tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX)
     want = tex.size / KEYPOINT_CELL_PX ** 2
-    det, _ = _detector(features, MAX_FEATURES)
+    det = _detector(features, MAX_FEATURES)
     default = det.detect(tex, None)
     assert len(default) >= want
     np.testing.assert_allclose(extract_features(tex, features).pts, [k.pt for k in default])
