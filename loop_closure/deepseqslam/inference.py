@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from loop_closure.deepseqslam.model import DeepSeqNet, PreparedLSTM, head_topk, lstm_cell, prepare_lstm
+from loop_closure.deepseqslam.model import DeepSeqNet, PreparedLSTM, head_topk, lstm_cell, prepare_lstm, recurrent_addmm
 from loop_closure.search import InnerProductIndex, SearchConfig
 
 log = logging.getLogger(__name__)
@@ -80,7 +80,7 @@ class WindowStream:
         if self._h is None:
             h, c = h_new, c_new
         else:
-            gates = torch.addmm(x.expand(len(self._h), -1), self._h, self.prep.w_hh_t)
+            gates = recurrent_addmm(x, self._h, self.prep)
             h, c = lstm_cell(gates, self._c)
             h, c = torch.cat([h, h_new]), torch.cat([c, c_new])
         done = len(h) == self.ds

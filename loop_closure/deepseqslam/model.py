@@ -76,21 +76,47 @@ class PreparedLSTM:
 
     w_in_t: (D, 4H) descriptor input weights, transposed, contiguous; w_pos_t: (P, 4H) or None
     (no position input); w_hh_t: (H, 4H) recurrent weights, transposed, contiguous; bias: (4H,)
-    the two PyTorch biases summed. All float32 on the network's device."""
+    the two PyTorch biases summed. All float32 on the network's device. hh_gather: when every
+    gate column of w_hh_t has at most one non-zero (an imprinted network's recurrence is a shift
+    of the state by one frame's units, ``train.integrator_init`` "slots"), (cols, rows, values)
+    of those entries, and the recurrent product is a gather (``recurrent_addmm``); else None."""
 
     w_in_t: torch.Tensor
     w_pos_t: torch.Tensor | None
     w_hh_t: torch.Tensor
     bias: torch.Tensor
+    hh_gather: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+
+def _column_gather(w_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """(cols, rows, values) of a (H, G) matrix with at most one non-zero per column, else None."""
+    nz = w_t != 0
+    if bool((nz.sum(dim=0) > 1).any()):
+        return None
+    rows, cols = torch.nonzero(nz, as_tuple=True)
+    return cols.contiguous(), rows.contiguous(), w_t[rows, cols].contiguous()
+
+
+def recurrent_addmm(base: torch.Tensor, h: torch.Tensor, prep: PreparedLSTM) -> torch.Tensor:
+    """base + h @ w_hh_t, (B, 4H), a new tensor. With ``hh_gather`` the product is a gather of h's
+    units: O(B H) instead of O(B H 4H) (H = 2048: 9 rows in ~0.05 ms instead of ~13 ms). Exact
+    wherever the non-zeros are powers of two (the shift's 1, doubled in the g rows: products and
+    the one sum per entry round the same as the GEMM's), else within float32 rounding."""
+    if prep.hh_gather is None:
+        return torch.addmm(base, h, prep.w_hh_t)
+    cols, rows, vals = prep.hh_gather
+    out = base.expand(len(h), -1).clone() if base.dim() == 1 or len(base) != len(h) else base.clone()
+    out[:, cols] += h[:, rows] * vals
+    return out
 
 
 @torch.no_grad()
 def prepare_lstm(net: DeepSeqNet) -> PreparedLSTM:
     lstm, d = net.lstm, net.cfg.descriptor_dim
     w_pos = _gate_rows(net, lstm.weight_ih_l0[:, d:]).t().contiguous() if net.cfg.position_dim else None
-    return PreparedLSTM(_gate_rows(net, lstm.weight_ih_l0[:, :d]).t().contiguous(), w_pos,
-                        _gate_rows(net, lstm.weight_hh_l0).t().contiguous(),
-                        _gate_rows(net, lstm.bias_ih_l0 + lstm.bias_hh_l0).contiguous())
+    w_hh_t = _gate_rows(net, lstm.weight_hh_l0).t().contiguous()
+    return PreparedLSTM(_gate_rows(net, lstm.weight_ih_l0[:, :d]).t().contiguous(), w_pos, w_hh_t,
+                        _gate_rows(net, lstm.bias_ih_l0 + lstm.bias_hh_l0).contiguous(), _column_gather(w_hh_t))
 
 
 @torch.no_grad()
@@ -129,7 +155,7 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
     softmax on the same windows (benchmarks/matching_scale.py, ``speedup_vs_nn_lstm``; the
     classifier dominates at 35,768 places)."""
     prep = prepare_lstm(net) if prep is None else prep
-    w_hh_t, w_pos = prep.w_hh_t, prep.w_pos_t if window_pos is not None else None
+    w_pos = prep.w_pos_t if window_pos is not None else None
     h = c = None
     b = idx.shape[0]
     # windows ending at consecutive frames (the usual case) read consecutive rows of xp at every
@@ -139,11 +165,11 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
         if runs:
             first = int(idx[0, t])
             rows = xp[first:first + b]
-            gates = rows.clone() if h is None else torch.addmm(rows, h, w_hh_t)
+            gates = rows.clone() if h is None else recurrent_addmm(rows, h, prep)
         else:
             gates = xp[idx[:, t]]
             if h is not None:
-                gates.addmm_(h, w_hh_t)
+                gates = recurrent_addmm(gates, h, prep)
         if w_pos is not None:
             gates.addmm_(window_pos[:, t], w_pos)
         h, c = lstm_cell(gates, c)

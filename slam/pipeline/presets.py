@@ -31,11 +31,10 @@ PRESETS: dict[str, dict[str, Any]] = {
                              "params": {"features": "sift", "min_inliers": 13, "ratio": 0.8}},  # ORB confirms 2 of 56 at night
         },
         "descriptor": {"params": {"width": 128, "height": 96, "patch": 8}},  # the night needs the finer thumbnail
-        "place_recognition": {"method": "deepseqslam", "positions": "none",  # positions add nothing here
-                              # the earlier recipe, kept: the library default (slots, uncentred) loses one night stretch
-                              "params": {"whiten": 256, "integrator_init": 0.1, "integrator_layout": "rotation",
-                                         "center": True}},
-        "training": {"params": {"hidden": 2048}},  # hidden >= ds x k (imprinted, as by default)
+        "place_recognition": {"method": "deepseqslam", "positions": "none"},  # positions add nothing here
+        # the library's recipe (slots, imprinted), sized up: at ds 10 each frame of a window keeps
+        # hidden // ds = 204 dims of the 12,288-dim thumbnail (512 units: 51; place PR-AUC 0.543 vs 0.743)
+        "training": {"params": {"hidden": 2048}},
     },
     # Nordland: 3,576 places of 64x32 frames, ~240 m apart (docs/presets.md).
     "nordland": {

@@ -104,3 +104,31 @@ def test_save_load_then_stream(tmp_path):
     b = _live(back, query, None, range(len(query)))
     assert [m.ref_idx for m in a] == [m.ref_idx for m in b]
     np.testing.assert_allclose([m.score for m in a], [m.score for m in b], rtol=1e-6)
+
+
+def test_imprinted_slots_recurrence_is_a_gather_with_the_dense_numbers():
+    """An imprinted (0-epoch) network's recurrence is a shift of one frame's units per step: the
+    prepared LSTM detects it (``hh_gather``) and replaces the (H, 4H) product by a gather, with the
+    dense product's numbers exactly (its non-zeros are powers of two); a trained one stays dense."""
+    import dataclasses
+
+    from loop_closure.deepseqslam.model import prepare_lstm, window_states
+
+    ref, query, _ = _route(n=50, d=24)
+    rec = DeepSeqSLAM(ds=4, hidden=64, seed=2, epochs=0, imprint=True)  # default slots layout
+    rec.fit(ref)
+    net = rec.net
+    prep = prepare_lstm(net)
+    assert prep.hh_gather is not None and len(prep.hh_gather[0]) == net.cfg.hidden
+    dense = dataclasses.replace(prep, hh_gather=None)
+    xp = torch.randn(30, 4 * net.cfg.hidden)
+    idx = torch.arange(27)[:, None] + torch.arange(4)[None, :]
+    assert torch.equal(window_states(net, xp, idx, prep=prep), window_states(net, xp, idx, prep=dense))
+    shuffled = idx[torch.randperm(len(idx), generator=torch.Generator().manual_seed(0))]  # the gathered-rows path
+    assert torch.equal(window_states(net, xp, shuffled, prep=prep), window_states(net, xp, shuffled, prep=dense))
+    # the live stream with the gather gives the batch match's places
+    want = rec.match_topk(query, None, k=1)
+    np.testing.assert_array_equal([m.ref_idx for m in _live(rec, query, None, range(len(query)))], want.idx[:, 0])
+    trained = DeepSeqSLAM(ds=4, hidden=64, seed=2, epochs=2, imprint=True)
+    trained.fit(ref)
+    assert prepare_lstm(trained.net).hh_gather is None

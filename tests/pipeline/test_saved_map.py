@@ -133,12 +133,14 @@ def test_a_corrupt_descriptor_cache_is_recomputed(tmp_path, caplog):
 
 def test_the_recipe_is_recorded(built):
     """metrics.json of slam run records the place-recognition recipe as it ran (the preset's
-    DeepSeqSLAM here: 2048 units, whitening 256, imprinted with 0 epochs, 128x96 patchnorm)."""
+    DeepSeqSLAM here: the library's slots recipe at 2048 units, its projection hidden // ds dims a
+    frame, imprinted with 0 epochs, 128x96 patchnorm)."""
     root, _, _ = built
     r = json.loads((root / "run1" / "metrics.json").read_text())["recipe"]
     st = r["recognizer"]["settings"]
     assert r["descriptor"] == "patchnorm" and r["descriptor_dim"] == 128 * 96
-    assert r["recognizer"]["class"] == "DeepSeqSLAM" and st["hidden"] == 2048 and st["whiten"] == 256
+    assert r["recognizer"]["class"] == "DeepSeqSLAM" and st["hidden"] == 2048
+    assert st["whiten"] == 2048 // st["ds"] and st["integrator_layout"] == "slots"
     assert st["epochs"] == 0 and r["positions"] == "none"
 
 
