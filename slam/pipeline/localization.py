@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import asdict
 from types import SimpleNamespace
 
@@ -202,9 +203,14 @@ class Localizer:
         return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k,
                            CANDIDATE_POOL * v if v > 1 else 1, self.score_rows)
 
-    def query_ahead(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
-        """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state."""
-        return self.rec.query(self._window(k, descriptor, None))
+    def query_ahead(self, k: int, descriptors: np.ndarray) -> PlaceMatch | None:
+        """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state.
+        descriptors: (T, D) the window's frames, k's last (the caller's own history: the frames
+        before k may not have been through ``step`` yet when the loop is pipelined)."""
+        v = self.s.relocalization.verify_candidates
+        window = QueryWindow(np.asarray(descriptors, np.float32)[-self.ds:], None, k,
+                             CANDIDATE_POOL * v if v > 1 else 1, self.score_rows)
+        return self.rec.query(window)
 
     def _recognize(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
         window = self._window(k, descriptor, self._window_positions(max(0, k - self.ds + 1), k))
@@ -240,46 +246,85 @@ class SessionLoop:
     ``odometry``: ``odometry.OnlineOdometry``; ``descriptor``: the map's descriptor; ``place_image``:
     frame -> the image the descriptor reads. ``step(frame)`` processes the next frame;
     ``trace()`` returns everything the loop produced.
+
+    Threads (each one in frame order, so every decision is the one a plain loop makes): the
+    recognizer without position input runs beside the frame's odometry (``parallel``), and with
+    ``pipelined`` the localizer (verification, the graph) takes frame k in its own thread while
+    the caller's thread goes on to frame k + 1's odometry: ``submit(frame)`` returns a future of
+    the frame's outcome. The odometry never reads the localizer's state, and the recognizer's
+    windows come from this loop's own descriptor history, so neither waits for the localizer.
     """
 
     def __init__(self, localizer: Localizer, odometry, descriptor, place_image, frames: int,
-                 parallel: bool = True) -> None:
+                 parallel: bool = True, pipelined: bool = False) -> None:
         self.loc, self.odo, self.descriptor, self.place_image = localizer, odometry, descriptor, place_image
-        self.clock = localizer.clock
+        # the caller's thread's stages; pipelined, the localizer's own (its clock) are reported as
+        # work beside the loop (``trace``), since they overlap the odometry of the next frames
+        self.clock = StageClock() if pipelined else localizer.clock
         self.frames = frames
         self.timestamps, self.online = np.zeros(frames), np.full((frames, 4, 4), np.nan)
         self.claimed, self.sigma, self.odo_ok = np.zeros(frames, bool), np.full(frames, np.inf), np.ones(frames, bool)
         self.state: list[tuple[str, int]] = []  # (state, backend session) per frame
         self.records: list[PlaceMatchRecord] = []
-        self.k = 0  # frames done
+        self.k = 0  # frames done (through the localizer)
+        self._submitted = 0  # frames through the odometry
         self._t0 = time.perf_counter()
         self._pool = ThreadPoolExecutor(1, "slam-recognizer") if parallel and not localizer.uses_positions else None
+        self._loc_pool = ThreadPoolExecutor(1, "slam-localizer") if pipelined else None
+        self._history: list[np.ndarray] = []  # the last ds - 1 descriptors (the recognizer's windows)
+        self._failed = False  # a frame's localizer step raised: the frames after it are not stepped
         self.overlapped = StageClock()  # the recognizer's own time in its thread
         self.stopped: dict | None = None  # {frame, error}: set by the caller when a step failed
         localizer.score_rows = frames * len(localizer.track.map_poses) <= SCORE_ROWS_MAX
         self.rows: list = []  # each frame's PlaceMatch.scores (None: the recognizer gave none)
 
-    def _query(self, k: int, d: np.ndarray) -> PlaceMatch | None:
+    def _query(self, k: int, window: np.ndarray) -> PlaceMatch | None:
         with self.overlapped("recognizer"):
-            return self.loc.query_ahead(k, d)
+            return self.loc.query_ahead(k, window)
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
+        for pool in (self._pool, self._loc_pool):
+            if pool is not None:
+                pool.shutdown(wait=True)
 
     def step(self, frame) -> FrameOutcome:
-        k = self.k
+        """The next frame, through to its outcome."""
+        return self.submit(frame).result()
+
+    def submit(self, frame) -> Future:
+        """The next frame's odometry here, its localization (pipelined) in the localizer thread:
+        a future of its ``FrameOutcome`` (None for a frame after one whose step raised)."""
+        k = self._submitted
         with self.clock("descriptor"):
             d = self.descriptor.compute(self.place_image(frame))
+        self._history = [*self._history[-(self.loc.ds - 1):], np.asarray(d, np.float32)] if self.loc.ds > 1 else [d]
         # no position input: the recognizer runs beside the odometry (both release the GIL)
-        job = self._pool.submit(self._query, k, d) if self._pool is not None else None
+        job = self._pool.submit(self._query, k, np.stack(self._history)) if self._pool is not None else None
         with self.clock("odometry"):
             odo = self.odo.step(frame)
         self.odo_ok[k] = k == 0 or odo.ok
-        with self.clock("recognizer (waiting, run beside the odometry)"):
-            ahead = None if job is None else job.result()
-        self.timestamps[k] = float(frame.timestamp)
-        out = self.loc.step(k, self.timestamps[k], None if k == 0 else odo, d, frame, ahead)
+        self._submitted = k + 1
+        if self._loc_pool is not None:
+            return self._loc_pool.submit(self._localize, k, frame, odo, d, job)
+        done: Future = Future()
+        try:
+            done.set_result(self._localize(k, frame, odo, d, job))
+        except BaseException as exc:  # noqa: BLE001 - raised by the caller's result(), as a plain call would
+            done.set_exception(exc)
+        return done
+
+    def _localize(self, k: int, frame, odo, d: np.ndarray, job) -> FrameOutcome | None:
+        if self._failed:
+            return None
+        try:
+            with self.overlapped("localizer") if self._loc_pool is not None else nullcontext():
+                with self.loc.clock("recognizer (waiting, run beside the odometry)"):
+                    ahead = None if job is None else job.result()
+                self.timestamps[k] = float(frame.timestamp)
+                out = self.loc.step(k, self.timestamps[k], None if k == 0 else odo, d, frame, ahead)
+        except BaseException:
+            self._failed = True
+            raise
         if out.record is not None:
             self.records.append(out.record)
         if out.state is State.tracking and out.pose is not None:
@@ -300,4 +345,13 @@ class SessionLoop:
         return LoopTrace(self.timestamps[:n], self.online[:n], self.claimed[:n], np.stack(loc.local[:n]),
                          [r for r in self.records if r.query_idx < n], self.sigma[:n], self.state[:n],
                          time.perf_counter() - self._t0, self.odo_ok[:n], fused, np.stack(loc.desc[:n]), pos, vars(st),
-                         self.clock.to_json(), stopped=self.stopped, score_rows=stacked_rows(self.rows[:n]))
+                         self.clock.to_json(), stopped=self.stopped, score_rows=stacked_rows(self.rows[:n]),
+                         overlapped_seconds=self.overlapped_seconds())
+
+    def overlapped_seconds(self) -> dict:
+        """The threads' own time (``timing.StageClock.to_json``): the recognizer, and pipelined the
+        localizer in all and its parts (``localizer: verification`` ...)."""
+        out = self.overlapped.to_json()
+        if self._loc_pool is not None:
+            out.update({f"localizer: {k}": v for k, v in self.loc.clock.to_json().items()})
+        return out

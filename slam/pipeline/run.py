@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +56,11 @@ def reference_for(query: str, map_ref: str | None) -> str:
         raise ConfigError(f"{query!r} is a LOADER:PATH traversal, which has no default map: give the reference "
                           "with --map (e.g. --map nordland:../shared/data/nordland/summer)")
     raise ConfigError(f"sequence {query!r} has no default reference map: give one with --map REF")
+
+
+# frames the odometry may run ahead of the localizer (session.parallel_localizer): enough to ride
+# over one frame's long verification, few enough that the outcomes (viewer, progress) stay live
+PIPELINE_FRAMES = 2
 
 
 @contextmanager
@@ -118,30 +124,45 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier, ref_frame, positions_abs,
                     query_fixes(cfg, smap.dir, query_ds, frames))
-    loop = SessionLoop(loc, odo, descriptor, place_image, frames, cfg.session.parallel_recognizer)
+    loop = SessionLoop(loc, odo, descriptor, place_image, frames, cfg.session.parallel_recognizer,
+                       cfg.session.parallel_localizer)
+    pending: deque = deque()  # (k, frame, future outcome), oldest first
+
+    def finish(keep: int) -> bool:
+        """Take the outcomes of the oldest frames until ``keep`` are in flight; False: stopped."""
+        while len(pending) > keep:
+            k, frame, fut = pending.popleft()
+            try:
+                with loop.clock("waiting for the localizer"):
+                    out = fut.result()
+            except BackendError as exc:  # the graph cannot go on: keep the frames before, report
+                loop.stopped = {"frame": k, "error": str(exc)}
+                log.error("frame %d: the session stops (%s); the %d frames before are evaluated", k, exc, k)
+                return False
+            if watch is not None:
+                with loop.clock("viewer"):
+                    watch(k, frame, out)
+            if progress is not None:
+                progress("localize", k + 1, frames, out.state.value)
+        return True
+
     try:
         with loop_threads(cfg.session.loop_threads), Prefetch(query_ds, frames, cfg.session.prefetch_frames) as ahead:
             reader = iter(ahead)
             for k in range(frames):
                 with loop.clock("dataset read / render"):  # waiting for the prefetch thread
                     frame = next(reader)
-                try:
-                    out = loop.step(frame)
-                except BackendError as exc:  # the graph cannot go on: keep the frames before, report
-                    loop.stopped = {"frame": k, "error": str(exc)}
-                    log.error("frame %d: the session stops (%s); the %d frames before are evaluated", k, exc, k)
+                pending.append((k, frame, loop.submit(frame)))
+                if not finish(PIPELINE_FRAMES):
                     break
-                if watch is not None:
-                    with loop.clock("viewer"):
-                        watch(k, frame, out)
-                if progress is not None:
-                    progress("localize", k + 1, frames, out.state.value)
+            else:
+                finish(0)
     finally:
         loop.close()
         if ref_store is not None:
             ref_store.save()  # also after an error: the features extracted so far are kept
     trace = loop.trace()
-    trace.overlapped_seconds = {**ahead.timing(), **loop.overlapped.to_json()}
+    trace.overlapped_seconds = {**ahead.timing(), **trace.overlapped_seconds}
     return trace
 
 

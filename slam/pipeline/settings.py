@@ -156,6 +156,9 @@ class SessionParams:
     prefetch_frames: int = 4
     # a recognizer without position input runs in a thread beside the frame's odometry
     parallel_recognizer: bool = True
+    # the localizer (verification, the pose graph) takes frame k in its own thread while the
+    # odometry goes on to the next frames (in frame order: the same decisions as one thread)
+    parallel_localizer: bool = True
     max_frames: int | None = None  # use only the first N query frames (quick looks)
     dataset_options: dict[str, Any] = field(default_factory=dict)  # passed to both datasets' loaders
     preset: str | None = None  # the named preset applied under the config file (slam.pipeline.presets)

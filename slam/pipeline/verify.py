@@ -40,6 +40,10 @@ class Verifier:
         self.rig = rig
         self.params = dict(params)
         self.depth = depth
+        # the last query image and its features: a frame verified against several places (its
+        # match, then the map place nearest the estimate; the candidates of a relocalization)
+        # is detected once
+        self._query: tuple[np.ndarray, object] | None = None
 
     @staticmethod
     def for_dataset(dataset: Dataset, params: dict | None = None, depth: bool = True) -> "Verifier | None":
@@ -76,6 +80,21 @@ class Verifier:
             return None
         return extract_features(ref.images[name], self.features, depth=self._depth(ref))
 
+    def _query_features(self, image: np.ndarray, query: Frame):
+        """``extract_features`` of the query image (with its depth), kept for the next call on the
+        same image object."""
+        from loop_closure.verification import MAX_FEATURES, extract_features
+
+        if self._query is None or self._query[0] is not image:
+            try:
+                feats = extract_features(image, self.features, MAX_FEATURES, self._depth(query))
+            except ValueError as exc:  # an unknown detector name, as verify() would say it
+                from slam.errors import ConfigError
+
+                raise ConfigError(f"verification parameters {self.params}: {exc}") from None
+            self._query = (image, feats)
+        return self._query[1]
+
     def verify(self, query: Frame, ref: Frame) -> Verification | None:
         """None: rejected. Otherwise a Verification (metric pose when a depth image exists). ``ref``
         may carry its kept features (``FEATURES_KEY``, ``ReferenceFeatures``) instead of images."""
@@ -90,8 +109,8 @@ class Verifier:
         elif name is None:
             return None
         try:
-            res = verify(query.images[name], ref_image, self.rig.left.K,
-                         ref_depth=ref_depth, query_depth=self._depth(query), **self.params)
+            res = verify(self._query_features(query.images[name], query), ref_image, self.rig.left.K,
+                         ref_depth=ref_depth, **self.params)
         except TypeError as exc:
             from slam.errors import ConfigError
 

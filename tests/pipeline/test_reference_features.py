@@ -59,3 +59,25 @@ def test_kept_features_verify_like_the_images_and_skip_the_read(day, tmp_path, c
     assert "unreadable" in caplog.text
     rebuilt.frame(r)
     assert reads == [r, r]  # extracted again, not trusted
+
+
+def test_a_query_frame_verified_twice_is_detected_once(day, monkeypatch):
+    """A query frame verified against two places (its match, then the map place nearest the
+    estimate) extracts its features once, and each verification is the one a fresh verifier gives."""
+    import loop_closure.verification as lv
+    from slam.pipeline.verify import Verifier
+
+    calls = []
+    real = lv.extract_features
+    monkeypatch.setattr(lv, "extract_features", lambda *a, **kw: calls.append(1) or real(*a, **kw))
+    v = Verifier(day.rig, {"features": "sift", "min_inliers": 13})
+    q = day[21]
+    a, b = v.verify(q, day[20]), v.verify(q, day[22])
+    assert len(calls) == 3  # the query once, each reference once
+    for got, r in ((a, 20), (b, 22)):
+        fresh = Verifier(day.rig, {"features": "sift", "min_inliers": 13}).verify(q, day[r])
+        assert got is not None and got.inliers == fresh.inliers
+        np.testing.assert_array_equal(got.T_query_ref, fresh.T_query_ref)
+    calls.clear()
+    v.verify(day[23], day[22])
+    assert len(calls) == 2  # another query frame: detected again

@@ -150,14 +150,16 @@ def test_stage_seconds_break_the_run_down(built):
     t = m["stage_seconds"]
     assert set(t["map"]) == {"frames", "scale", "loops", "graph", "training", "save"}
     loop = t["localize"]
-    for part in ("dataset read / render", "odometry", "descriptor", "backend"):
+    for part in ("dataset read / render", "odometry", "descriptor", "waiting for the localizer"):
         assert loop[part]["calls"] >= FRAMES - 1, part
         assert loop[part]["seconds"] > 0
-    # the recognizer (no position input) and the reads run in threads beside the loop
+    # the recognizer (no position input), the reads and the localizer run in threads beside the
+    # loop (the localizer's parts under its name)
     beside = t["localize, beside the loop"]
-    for part in ("dataset read / render", "recognizer"):
+    for part in ("dataset read / render", "recognizer", "localizer", "localizer: backend"):
         assert beside[part]["calls"] == FRAMES and beside[part]["seconds"] > 0, part
-    assert loop["recognizer (waiting, run beside the odometry)"]["calls"] == FRAMES
+    assert beside["localizer: recognizer (waiting, run beside the odometry)"]["calls"] == FRAMES
+    assert beside["localizer"]["seconds"] >= beside["localizer: backend"]["seconds"]
     parts = sum(v["seconds"] for v in loop.values())
     assert parts == pytest.approx(t["session"]["localize"], abs=0.05)  # "gating and bookkeeping" is the rest
     assert loop["gating and bookkeeping"]["seconds"] >= -0.01
@@ -242,6 +244,23 @@ def test_run_ground_truth_file_gives_the_place_metrics_of_the_poses(built, tmp_p
     assert main(["run", "--config", str(cfg), "--output", str(tmp_path / "bad"), "--quiet", "--ground-truth", str(bad)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "short.npz" in err[0]
+
+
+@pytest.mark.timeout(600)
+def test_the_threads_beside_the_loop_change_no_decision(built, tmp_path):
+    """The session in one thread (no prefetch, recognizer and localizer in the loop's thread)
+    gives the threaded run's trajectory, frame states and place decisions byte for byte: each
+    thread takes the frames in order, so the overlap changes only when the work is done."""
+    root, cfg, _ = built
+    plain = tmp_path / "plain.yaml"
+    plain.write_text(cfg.read_text().replace("session: {", "session: {prefetch_frames: 0, parallel_recognizer: false, "
+                                                            "parallel_localizer: false, "))
+    assert main(["run", "--config", str(plain), "--output", str(tmp_path / "plain"), "--quiet"]) == 0
+    m = json.loads((tmp_path / "plain" / "metrics.json").read_text())
+    assert "localizer" not in m["stage_seconds"]["localize, beside the loop"]
+    assert m["stage_seconds"]["localize"]["verification"]["calls"] > 0  # in the loop's own clock
+    for name in ("trajectory.tum", "frames.csv", "place_matches.csv"):
+        assert (tmp_path / "plain" / name).read_text() == (root / "run2" / name).read_text(), name
 
 
 @pytest.mark.timeout(600)
