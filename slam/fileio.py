@@ -12,6 +12,13 @@ from typing import Any, Iterator
 from slam.errors import FileFormatError
 
 
+def default_cache_dir() -> Path:
+    """Where derived data that is costly to rebuild is kept between runs (descriptors, the generated
+    town): ``$SLAM_CACHE``, else ``~/.cache/deepseqslam``."""
+    env = os.environ.get("SLAM_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "deepseqslam"
+
+
 @contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` when the block succeeds."""

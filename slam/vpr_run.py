@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import io
 import logging
-import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
@@ -33,6 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from slam.errors import ConfigError, DatasetError
+from slam.fileio import default_cache_dir
 from loop_closure.registry import recipe, recognizers
 from slam.pipeline.recognition import default_augment, default_params
 
@@ -80,11 +80,6 @@ class VprResult:
     confidence: np.ndarray
     gt_idx: np.ndarray
     correct: np.ndarray | None
-
-
-def default_cache_dir() -> Path:
-    env = os.environ.get("SLAM_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "deepseqslam"
 
 
 def build_recognizer(method: str, ds: int, position_frame: str | None, params: dict[str, Any]):

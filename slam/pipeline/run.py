@@ -77,9 +77,6 @@ def loop_threads(n: int | None):
     try:
         if torch is not None:
             torch.set_num_threads(int(n))
-        import os, cv2
-        _cv = cv2.getNumThreads()
-        if os.environ.get("EXP_CV1"): cv2.setNumThreads(int(n))
         with threadpool_limits(int(n)):
             yield
     finally:

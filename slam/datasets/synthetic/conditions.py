@@ -33,7 +33,14 @@ class ViewInfo:
 
 
 def sky_panorama(seed: int, condition: str) -> np.ndarray:
-    """(256, 2048) float32 sky brightness over (elevation 0..60 deg, azimuth 0..360 deg)."""
+    """(256, 2048) float32 sky brightness over (elevation 0..60 deg, azimuth 0..360 deg) (kept
+    between processes: ``cache.cached``)."""
+    from slam.datasets.synthetic.cache import cached
+
+    return cached("sky", (int(seed), condition), lambda: _sky_panorama(int(seed), condition))
+
+
+def _sky_panorama(seed: int, condition: str) -> np.ndarray:
     from slam.datasets.synthetic.textures import periodic_noise
 
     rng = np.random.default_rng([seed, 20, ("day", "night", "snow", "rain").index(condition)])

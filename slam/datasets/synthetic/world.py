@@ -222,7 +222,14 @@ def _smooth_route(points: np.ndarray, radius: float = 12.0, step: float = 0.5) -
 
 @functools.lru_cache(maxsize=4)
 def build_world(seed: int = 0) -> World:
-    """The town for ``seed`` (cached: every traversal of one seed shares it)."""
+    """The town for ``seed`` (cached: every traversal of one seed in a process shares it, and
+    between processes it is read from ``cache.cached``)."""
+    from slam.datasets.synthetic.cache import cached
+
+    return cached("world", (int(seed),), lambda: _build_world(int(seed)))
+
+
+def _build_world(seed: int) -> World:
     rng = np.random.default_rng(seed)
     nodes = _grid_nodes(rng)
     b = _Builder()
