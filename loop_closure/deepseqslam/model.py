@@ -97,15 +97,18 @@ def _column_gather(w_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch
     return cols.contiguous(), rows.contiguous(), w_t[rows, cols].contiguous()
 
 
-def recurrent_addmm(base: torch.Tensor, h: torch.Tensor, prep: PreparedLSTM) -> torch.Tensor:
-    """base + h @ w_hh_t, (B, 4H), a new tensor. With ``hh_gather`` the product is a gather of h's
+def recurrent_addmm(base: torch.Tensor, h: torch.Tensor, prep: PreparedLSTM, inplace: bool = False) -> torch.Tensor:
+    """base + h @ w_hh_t, (B, 4H): a new tensor, or ``base`` (B, 4H) itself updated (``inplace``). With ``hh_gather`` the product is a gather of h's
     units: O(B H) instead of O(B H 4H) (H = 2048: 9 rows in ~0.05 ms instead of ~13 ms). Exact
     wherever the non-zeros are powers of two (the shift's 1, doubled in the g rows: products and
     the one sum per entry round the same as the GEMM's), else within float32 rounding."""
     if prep.hh_gather is None:
-        return torch.addmm(base, h, prep.w_hh_t)
+        return base.addmm_(h, prep.w_hh_t) if inplace else torch.addmm(base, h, prep.w_hh_t)
     cols, rows, vals = prep.hh_gather
-    out = base.expand(len(h), -1).clone() if base.dim() == 1 or len(base) != len(h) else base.clone()
+    if inplace:
+        out = base
+    else:
+        out = base.expand(len(h), -1).clone() if base.dim() == 1 or len(base) != len(h) else base.clone()
     out[:, cols] += h[:, rows] * vals
     return out
 
@@ -167,9 +170,9 @@ def window_states(net: DeepSeqNet, xp: torch.Tensor, idx: torch.Tensor,
             rows = xp[first:first + b]
             gates = rows.clone() if h is None else recurrent_addmm(rows, h, prep)
         else:
-            gates = xp[idx[:, t]]
+            gates = xp[idx[:, t]]  # a gathered copy: updated in place
             if h is not None:
-                gates = recurrent_addmm(gates, h, prep)
+                recurrent_addmm(gates, h, prep, inplace=True)
         if w_pos is not None:
             gates.addmm_(window_pos[:, t], w_pos)
         h, c = lstm_cell(gates, c)

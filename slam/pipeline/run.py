@@ -145,17 +145,26 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
 
     try:
         with loop_threads(cfg.session.loop_threads), Prefetch(query_ds, frames, cfg.session.prefetch_frames) as ahead:
-            reader = iter(ahead)
-            for k in range(frames):
-                with loop.clock("dataset read / render"):  # waiting for the prefetch thread
-                    frame = next(reader)
-                pending.append((k, frame, loop.submit(frame)))
-                if not finish(PIPELINE_FRAMES):
-                    break
-            else:
-                finish(0)
+            try:
+                reader = iter(ahead)
+                for k in range(frames):
+                    try:
+                        with loop.clock("dataset read / render"):  # waiting for the prefetch thread
+                            frame = next(reader)
+                        pending.append((k, frame, loop.submit(frame)))
+                    except Exception:
+                        # the frames still in flight come first: a stop there is the session's
+                        # end, and this frame (read or odometry ahead of it) was never reached
+                        if not finish(0):
+                            break
+                        raise
+                    if not finish(PIPELINE_FRAMES):
+                        break
+                else:
+                    finish(0)
+            finally:
+                loop.close()  # no work left in flight beyond the thread limits
     finally:
-        loop.close()
         if ref_store is not None:
             ref_store.save()  # also after an error: the features extracted so far are kept
     trace = loop.trace()

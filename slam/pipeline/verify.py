@@ -83,16 +83,15 @@ class Verifier:
     def _query_features(self, image: np.ndarray, query: Frame):
         """``extract_features`` of the query image (with its depth), kept for the next call on the
         same image object."""
-        from loop_closure.verification import MAX_FEATURES, extract_features
+        from loop_closure.verification import FEATURES, MAX_FEATURES, extract_features
 
+        if self.features not in FEATURES:
+            from slam.errors import ConfigError
+
+            raise ConfigError(f"verification parameters {self.params}: unknown features {self.features!r}; "
+                              f"choose from {', '.join(FEATURES)}")
         if self._query is None or self._query[0] is not image:
-            try:
-                feats = extract_features(image, self.features, MAX_FEATURES, self._depth(query))
-            except ValueError as exc:  # an unknown detector name, as verify() would say it
-                from slam.errors import ConfigError
-
-                raise ConfigError(f"verification parameters {self.params}: {exc}") from None
-            self._query = (image, feats)
+            self._query = (image, extract_features(image, self.features, MAX_FEATURES, self._depth(query)))
         return self._query[1]
 
     def verify(self, query: Frame, ref: Frame) -> Verification | None:

@@ -290,3 +290,34 @@ def test_a_session_that_cannot_go_on_keeps_the_frames_before(built, tmp_path, mo
     assert len(rows) == 45 and (out / "trajectory_odometry_only.tum").exists()
     one = json.loads((root / "run1" / "metrics.json").read_text())
     assert m["relocalizations"] == one["relocalizations"]  # the frames before are the full run's
+
+
+@pytest.mark.timeout(600)
+def test_a_stop_is_not_hidden_by_an_error_in_the_frames_read_ahead(built, tmp_path, monkeypatch, capsys):
+    """Pipelined, the odometry of frame 46 runs before frame 45's localization is collected: an
+    error there (never reached by a one-thread loop) must not hide the stop at frame 45."""
+    from backend.errors import BackendError
+    from slam.errors import DatasetError
+    from slam.pipeline.localization import Localizer
+    from slam.pipeline.odometry import OnlineOdometry
+
+    root, cfg, _ = built
+    real_step, real_odo = Localizer.step, OnlineOdometry.step
+
+    def step(self, k, *a, **kw):
+        if k == 45:
+            raise BackendError("iSAM2 update failed: Indeterminate linear system (injected)")
+        return real_step(self, k, *a, **kw)
+
+    def odo(self, frame):
+        if frame.index == 46:
+            raise DatasetError("frame 46 unreadable (injected)")
+        return real_odo(self, frame)
+
+    monkeypatch.setattr(Localizer, "step", step)
+    monkeypatch.setattr(OnlineOdometry, "step", odo)
+    out = tmp_path / "stopped"
+    assert main(["run", "--config", str(cfg), "--output", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "stopped at frame 45" in err and "unreadable" not in err
+    assert json.loads((out / "metrics.json").read_text())["frames"] == 45

@@ -26,8 +26,14 @@ _warned: set[str] = set()
 
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
-    """sha256 (16 hex) of this package's source files: the generator's version."""
-    h = hashlib.sha256()
+    """sha256 (16 hex) of this package's source files and the versions of the libraries whose
+    numbers the town is made of (numpy's random streams, scipy's FFT, OpenCV's resampling): the
+    generator's version, so a cache shared between environments never serves another one's town."""
+    import cv2
+    import numpy
+    import scipy
+
+    h = hashlib.sha256(f"numpy {numpy.__version__} scipy {scipy.__version__} cv2 {cv2.__version__}".encode())
     for f in sorted(Path(__file__).parent.glob("*.py")):
         h.update(f.name.encode())
         h.update(f.read_bytes())
@@ -57,7 +63,7 @@ def cached(kind: str, key: tuple, build: Callable[[], T]) -> T:
 
     try:
         atomic_write_bytes(path, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
-    except OSError as exc:
+    except (OSError, pickle.PicklingError, TypeError) as exc:  # kept or not, the town is built
         if str(path.parent) not in _warned:
             _warned.add(str(path.parent))
             log.warning("synthetic town cache %s cannot be written (%s): the town is built in every process", path.parent, exc)
