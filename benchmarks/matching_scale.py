@@ -147,14 +147,17 @@ def _flop_budget(rec, frames: int, ds: int) -> dict:
 
     h, n, k = rec.net.cfg.hidden, rec.places, rec.net.cfg.descriptor_dim
     head = 2.0 * frames * n * h
-    lstm = 2.0 * frames * (k * 4 * h + (ds - 1) * h * 4 * h)  # input projection once per frame
+    # input projection once per frame; the recurrence a GEMM, or (an imprinted shift) a gather of
+    # h units per window step (``model.recurrent_addmm``)
+    gather = rec._inference().lstm().hh_gather is not None
+    lstm = 2.0 * frames * (k * 4 * h + (ds - 1) * h * (1 if gather else 4 * h))
     a, b = torch.randn(1024, h), torch.randn(h, n)
     a @ b
     t0 = time.perf_counter()
     for _ in range(3):
         a @ b
     rate = 3 * 2.0 * 1024 * h * n / (time.perf_counter() - t0)
-    return {"gflop": round((head + lstm) / 1e9, 1), "gflop_head": round(head / 1e9, 1),
+    return {"recurrence": "gather" if gather else "gemm", "gflop": round((head + lstm) / 1e9, 1), "gflop_head": round(head / 1e9, 1),
             "gemm_gflops_measured": round(rate / 1e9, 1), "seconds_at_gemm_rate": round((head + lstm) / rate, 2)}
 
 
