@@ -289,7 +289,10 @@ class SessionLoop:
 
     def step(self, frame) -> FrameOutcome:
         """The next frame, through to its outcome."""
-        return self.submit(frame).result()
+        out = self.submit(frame).result()
+        if out is None:
+            raise RuntimeError(f"the session loop stopped at frame {self.k}: no frame after it is localized")
+        return out
 
     def submit(self, frame) -> Future:
         """The next frame's odometry here, its localization (pipelined) in the localizer thread:
