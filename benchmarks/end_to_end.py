@@ -11,7 +11,7 @@ once, on its first row, and kept beside the others); targets there: reloc recall
 precision >= 0.99 (mono 0.7 at 0.95) and fused ATE <= 0.5 x odometry-only.
 
 Default mode (no ``--grid``): cold, warm, and warm again without the threads beside the loop
-(``session.prefetch_frames: 0``, ``parallel_recognizer: false``: the baseline of the overlap,
+(``session.prefetch_frames: 0``, ``parallel_recognizer: false``, ``parallel_localizer: false``: the baseline of the overlap,
 measured in the same run), then
 their ratios. Targets (the
 embedded default, 2 CPU cores): cold run within 180 s; fused ATE <= 0.5 x odometry-only ATE;
@@ -101,7 +101,8 @@ def main() -> int:
         rows = {}
         # the same warm session without the threads beside the loop: the baseline of the overlap, same run
         for label, sess in (("cold", None), ("warm", None),
-                            ("warm-no-threads", {"prefetch_frames": 0, "parallel_recognizer": False})):
+                            ("warm-no-threads", {"prefetch_frames": 0, "parallel_recognizer": False,
+                                                "parallel_localizer": False})):
             rows[label] = run(args.query, args.map, args.method, args.frames, root, label, args.odometry, args.seed, sess)
             show(rows[label])
         show({"run": "ratios", "warm_over_cold_wall": round(rows["warm"]["wall_s"] / rows["cold"]["wall_s"], 3),
