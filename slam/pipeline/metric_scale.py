@@ -130,9 +130,10 @@ class OnlineScale:
         self.need, self.sigma = span_sigmas * sigma_m, sigma_m
         self.gps = dict(gps or {})  # frame -> GpsFix (map-frame position), the session's own
         self.T = np.eye(4)  # the raw chain's pose at the latest frame
-        self.ff: list[int] = []  # the frames with a fix, their fixes, and the raw chain's positions there
-        self.G: list[np.ndarray] = []
-        self.Pf: list[np.ndarray] = []
+        # the frames with a fix, their fixes, and the raw chain's positions there: the first n rows
+        # of arrays grown by doubling (a fit reads them all; restacking lists made each fix O(fixes))
+        self.n = 0
+        self._ff, self._G, self._Pf = np.zeros(16, int), np.zeros((16, 3)), np.zeros((16, 3))
         self.scale = float("nan")
         self.rel = float("inf")
         self.span, self.speed = 1, 0.0
@@ -140,11 +141,16 @@ class OnlineScale:
         if 0 in self.gps:  # frame 0 has no step (the chain starts there)
             self.add_fix(0, self.gps[0].position)
 
+    ff = property(lambda self: self._ff[:self.n], doc="(n,) frames with a fix, in order")
+    G = property(lambda self: self._G[:self.n], doc="(n, 3) their fixes")
+    Pf = property(lambda self: self._Pf[:self.n], doc="(n, 3) the raw chain's positions there")
+
     def add_fix(self, k: int, position: np.ndarray) -> None:
         """The fix of frame k, the latest frame the chain has reached."""
-        self.ff.append(int(k))
-        self.G.append(np.asarray(position, np.float64))
-        self.Pf.append(self.T[:3, 3].copy())
+        if self.n == len(self._ff):
+            self._ff, self._G, self._Pf = (np.concatenate([a, np.zeros_like(a)]) for a in (self._ff, self._G, self._Pf))
+        self._ff[self.n], self._G[self.n], self._Pf[self.n] = int(k), np.asarray(position, np.float64), self.T[:3, 3]
+        self.n += 1
 
     @staticmethod
     def for_session(cfg, gps: dict | None) -> "OnlineScale | None":
@@ -162,7 +168,7 @@ class OnlineScale:
         self.T = self.T @ T
         if k in self.gps:
             self.add_fix(k, self.gps[k].position)
-            s, r, m, span, speed = scale_at(k, np.stack(self.Pf), np.array(self.ff), np.stack(self.G), self.need, True)
+            s, r, m, span, speed = scale_at(k, self.Pf, self.ff, self.G, self.need, True)
             if np.isfinite(s):
                 if np.isfinite(self.scale):
                     self.changes.append(float(np.log(s / self.scale)))

@@ -94,6 +94,10 @@ def test_online_scale_waits_for_a_window_then_gives_metres():
         out.append(np.linalg.norm(r[0][:3, 3]) / np.linalg.norm(true[k] - true[k - 1]))
     assert 0 < none_before < 20  # ~10 sigma of travel (20 m at 2.2 m a frame) before the first fit
     assert abs(np.median(out) - 1.0) < 0.12
+    # its 50 fixes (past the arrays' first growth) are what it was given, the chain at each
+    assert sc.n == 50 and np.array_equal(sc.ff, np.arange(0, 200, 4))
+    np.testing.assert_array_equal(sc.G, np.stack([gps[k].position for k in range(0, 200, 4)]))
+    np.testing.assert_allclose(sc.Pf, chain[0:200:4] - chain[0], atol=1e-9)
 
 
 def test_online_scale_sigma_grows_with_its_own_innovations():
