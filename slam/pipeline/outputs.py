@@ -123,8 +123,10 @@ def time_table(stage_seconds: dict) -> tuple[str, list[str], list[list]]:
     for part, stages in stage_seconds.items():
         for name, v in stages.items():
             v = v if isinstance(v, dict) else {"seconds": v}
-            rows.append([part, name, v.get("seconds"), v.get("calls", ""), v.get("ms_per_call", "")])
-    return "Time per stage (wall seconds)", ["part", "stage", "seconds", "calls", "ms per call"], rows
+            rows.append([part, name, v.get("seconds"), v.get("thread_cpu_seconds", ""), v.get("calls", ""),
+                         v.get("ms_per_call", "")])
+    return ("Time per stage (wall seconds; the stage's own thread's CPU seconds beside them)",
+            ["part", "stage", "seconds", "thread CPU s", "calls", "ms per call"], rows)
 
 
 def write_session(run_dir: Path, query: str, reference: str, smap, cfg, trace, ev, metrics: dict) -> dict[str, Path]:
