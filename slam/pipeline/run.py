@@ -152,10 +152,11 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
                         with loop.clock("dataset read / render"):  # waiting for the prefetch thread
                             frame = next(reader)
                         pending.append((k, frame, loop.submit(frame)))
-                    except Exception:
+                    except Exception as exc:
                         # the frames still in flight come first: a stop there is the session's
                         # end, and this frame (read or odometry ahead of it) was never reached
                         if not finish(0):
+                            log.debug("frame %d (read ahead of the stop): %s", k, exc)
                             break
                         raise
                     if not finish(PIPELINE_FRAMES):
