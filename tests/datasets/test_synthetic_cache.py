@@ -55,6 +55,23 @@ def test_the_kept_town_is_the_built_one(tmp_path, monkeypatch, caplog):
     world.build_world.cache_clear()
 
 
+def test_a_new_generator_version_replaces_the_old_files(tmp_path, monkeypatch):
+    """Files of the same sky made by another version of the generator (another digest) are removed
+    when the current one is written; other skies stay."""
+    monkeypatch.setenv("SLAM_CACHE", str(tmp_path))
+    monkeypatch.delenv("SLAM_SYNTHETIC_CACHE", raising=False)
+    folder = tmp_path / "synthetic"
+    folder.mkdir()
+    stale = folder / "sky-2-snow-0123456789abcdef.pkl"
+    other = folder / "sky-2-rain-0123456789abcdef.pkl"
+    longer = folder / "sky-2-snow-extra-0123456789abcdef.pkl"  # another key, not a version of this one
+    for f in (stale, other, longer):
+        f.write_bytes(b"x")
+    sky_panorama(2, "snow")
+    assert cache.cache_file("sky", 2, "snow").exists()
+    assert not stale.exists() and other.exists() and longer.exists()
+
+
 def test_the_cache_can_be_turned_off(tmp_path, monkeypatch):
     monkeypatch.setenv("SLAM_CACHE", str(tmp_path))
     monkeypatch.setenv("SLAM_SYNTHETIC_CACHE", "0")

@@ -3,7 +3,8 @@
 arrays. They are pickled under ``$SLAM_CACHE/synthetic`` (``slam.fileio.default_cache_dir``), keyed
 by what they are made of: the seed (and condition) and a digest of this package's source, so any
 change to the generator makes new files instead of reading stale ones. ``SLAM_SYNTHETIC_CACHE=0``
-turns it off. A file that does not read is rebuilt and written again (with a warning); a cache
+turns it off. Writing a file removes those of the same seed (and condition) made by other
+versions of the generator. A file that does not read is rebuilt and written again (with a warning); a cache
 folder that cannot be written only costs the rebuild, said once per process.
 """
 
@@ -46,6 +47,18 @@ def cache_file(kind: str, *key) -> Path:
     return default_cache_dir() / "synthetic" / f"{kind}-{'-'.join(str(k) for k in key)}-{code_digest()}.pkl"
 
 
+def _prune(path: Path) -> None:
+    """Remove the files of the same thing made by other versions of the generator (~72 MB a world):
+    only the current digest can ever be read again."""
+    stem = path.name[: -len(f"-{code_digest()}.pkl")]
+    for old in path.parent.glob(f"{stem}-*.pkl"):
+        if old != path and len(old.name) == len(path.name):  # the same key with another 16-hex digest
+            try:
+                old.unlink()
+            except OSError:
+                pass
+
+
 def cached(kind: str, key: tuple, build: Callable[[], T]) -> T:
     """``build()``, or what an earlier process kept of it for (kind, key) and this source."""
     if os.environ.get("SLAM_SYNTHETIC_CACHE", "1").strip().lower() in _OFF:
@@ -63,6 +76,7 @@ def cached(kind: str, key: tuple, build: Callable[[], T]) -> T:
 
     try:
         atomic_write_bytes(path, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+        _prune(path)
     except (OSError, pickle.PicklingError, TypeError) as exc:  # kept or not, the town is built
         if str(path.parent) not in _warned:
             _warned.add(str(path.parent))
