@@ -197,23 +197,22 @@ class Localizer:
         self.positions.append(pos[-1])
         return pos
 
-    def _window(self, k: int, descriptor: np.ndarray, positions: np.ndarray | None) -> QueryWindow:
-        """The last ds frames' descriptors, frame k's (not stored yet) last."""
-        lo, v = max(0, k - self.ds + 1), self.s.relocalization.verify_candidates
-        return QueryWindow(np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]), positions, k,
+    def _window(self, k: int, descriptors: np.ndarray, positions: np.ndarray | None) -> QueryWindow:
+        """Frame k's query window: descriptors (T, D) of its last frames, k's last (at most ds kept)."""
+        v = self.s.relocalization.verify_candidates
+        return QueryWindow(np.asarray(descriptors, np.float32)[-self.ds:], positions, k,
                            CANDIDATE_POOL * v if v > 1 else 1, self.score_rows)
 
     def query_ahead(self, k: int, descriptors: np.ndarray) -> PlaceMatch | None:
         """Frame k's match from descriptors alone, run beside the frame's odometry; changes no state.
         descriptors: (T, D) the window's frames, k's last (the caller's own history: the frames
         before k may not have been through ``step`` yet when the loop is pipelined)."""
-        v = self.s.relocalization.verify_candidates
-        window = QueryWindow(np.asarray(descriptors, np.float32)[-self.ds:], None, k,
-                             CANDIDATE_POOL * v if v > 1 else 1, self.score_rows)
-        return self.rec.query(window)
+        return self.rec.query(self._window(k, descriptors, None))
 
     def _recognize(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
-        window = self._window(k, descriptor, self._window_positions(max(0, k - self.ds + 1), k))
+        lo = max(0, k - self.ds + 1)
+        window = self._window(k, np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]),
+                              self._window_positions(lo, k))
         with self.clock("recognizer"):
             return self.rec.query(window)
 
@@ -271,7 +270,7 @@ class SessionLoop:
         self._t0 = time.perf_counter()
         self._pool = ThreadPoolExecutor(1, "slam-recognizer") if parallel and not localizer.uses_positions else None
         self._loc_pool = ThreadPoolExecutor(1, "slam-localizer") if pipelined else None
-        self._history: list[np.ndarray] = []  # the last ds - 1 descriptors (the recognizer's windows)
+        self._history: list[np.ndarray] = []  # the last ds descriptors (the recognizer's window)
         self._failed = False  # a frame's localizer step raised: the frames after it are not stepped
         self.overlapped = StageClock()  # the recognizer's own time in its thread
         self.stopped: dict | None = None  # {frame, error}: set by the caller when a step failed
@@ -300,7 +299,7 @@ class SessionLoop:
         k = self._submitted
         with self.clock("descriptor"):
             d = self.descriptor.compute(self.place_image(frame))
-        self._history = [*self._history[-(self.loc.ds - 1):], np.asarray(d, np.float32)] if self.loc.ds > 1 else [d]
+        self._history = [*self._history, np.asarray(d, np.float32)][-self.loc.ds:]
         # no position input: the recognizer runs beside the odometry (both release the GIL)
         job = self._pool.submit(self._query, k, np.stack(self._history)) if self._pool is not None else None
         with self.clock("odometry"):

@@ -70,28 +70,29 @@ class Verifier:
     def features(self) -> str:
         return str(self.params.get("features", "orb"))
 
-    def reference_features(self, ref: Frame):
-        """``loop_closure.verification.ImageFeatures`` of a reference frame (its place image, with
-        its depth or the map's), as ``verify`` would compute them; None without a place image."""
+    def frame_features(self, frame: Frame):
+        """``loop_closure.verification.ImageFeatures`` of a frame (its place image, with its depth
+        or, on a reference frame, the map's), as ``verify`` would compute them; None without a
+        place image."""
         from loop_closure.verification import extract_features
 
-        name = place_image_name(ref)
+        name = place_image_name(frame)
         if name is None:
             return None
-        return extract_features(ref.images[name], self.features, depth=self._depth(ref))
+        return extract_features(frame.images[name], self.features, depth=self._depth(frame))
 
-    def _query_features(self, image: np.ndarray, query: Frame):
-        """``extract_features`` of the query image (with its depth), kept for the next call on the
-        same image object."""
-        from loop_closure.verification import FEATURES, MAX_FEATURES, extract_features
+    def _query_features(self, query: Frame):
+        """``frame_features`` of the query, kept for the next call on the same image object."""
+        from loop_closure.verification import FEATURES
 
         if self.features not in FEATURES:
             from slam.errors import ConfigError
 
             raise ConfigError(f"verification parameters {self.params}: unknown features {self.features!r}; "
                               f"choose from {', '.join(FEATURES)}")
+        image = query.images[place_image_name(query)]
         if self._query is None or self._query[0] is not image:
-            self._query = (image, extract_features(image, self.features, MAX_FEATURES, self._depth(query)))
+            self._query = (image, self.frame_features(query))
         return self._query[1]
 
     def verify(self, query: Frame, ref: Frame) -> Verification | None:
@@ -108,7 +109,7 @@ class Verifier:
         elif name is None:
             return None
         try:
-            res = verify(self._query_features(query.images[name], query), ref_image, self.rig.left.K,
+            res = verify(self._query_features(query), ref_image, self.rig.left.K,
                          ref_depth=ref_depth, **self.params)
         except TypeError as exc:
             from slam.errors import ConfigError
@@ -228,7 +229,7 @@ class ReferenceFeatures:
             self.hits += 1
             return Frame(r, float(self.ts[r]), {FEATURES_KEY: f})
         ref = self.read(r)
-        f = self.verifier.reference_features(ref)
+        f = self.verifier.frame_features(ref)
         if f is None:
             return ref
         self._feats[r] = f

@@ -41,16 +41,19 @@ def code_digest() -> str:
     return h.hexdigest()[:16]
 
 
+def _stem(kind: str, key: tuple) -> str:
+    return f"{kind}-{'-'.join(str(k) for k in key)}"
+
+
 def cache_file(kind: str, *key) -> Path:
     from slam.fileio import default_cache_dir
 
-    return default_cache_dir() / "synthetic" / f"{kind}-{'-'.join(str(k) for k in key)}-{code_digest()}.pkl"
+    return default_cache_dir() / "synthetic" / f"{_stem(kind, key)}-{code_digest()}.pkl"
 
 
-def _prune(path: Path) -> None:
-    """Remove the files of the same thing made by other versions of the generator (~72 MB a world):
-    only the current digest can ever be read again."""
-    stem = path.name[: -len(f"-{code_digest()}.pkl")]
+def _prune(path: Path, stem: str) -> None:
+    """Remove the files of the same thing (``stem``) made by other versions of the generator (~72 MB
+    a world): only the current digest can ever be read again."""
     for old in path.parent.glob(f"{stem}-*.pkl"):
         if old != path and len(old.name) == len(path.name):  # the same key with another 16-hex digest
             try:
@@ -76,7 +79,7 @@ def cached(kind: str, key: tuple, build: Callable[[], T]) -> T:
 
     try:
         atomic_write_bytes(path, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
-        _prune(path)
+        _prune(path, _stem(kind, key))
     except (OSError, pickle.PicklingError, TypeError) as exc:  # kept or not, the town is built
         if str(path.parent) not in _warned:
             _warned.add(str(path.parent))
