@@ -4,6 +4,7 @@
     python benchmarks/end_to_end.py --query synthetic-snow --method deepseqslam --json
     python benchmarks/end_to_end.py --frames 300 --json         # the short pair of the test suite
     python benchmarks/end_to_end.py --grid --json               # night/snow/rain x every odometry source
+    python benchmarks/end_to_end.py --grid --map-odometry stereo --sources mono,gps --json  # in one survey map
 
 Prints one JSON object per run: the metrics.json keys that matter plus wall times. ``--grid``
 runs one warm row per (condition, odometry source) on the day map (each source's map is built
@@ -62,6 +63,7 @@ def run(query: str, ref: str | None, method: str | None, frames: int | None, roo
     except SessionStoppedError:  # the frames before the stop were evaluated and written: report them
         metrics = json.loads((root / f"run-{label}" / "metrics.json").read_text())
     out = {"run": label, "query": query, "seed": seed, "odometry_source": odometry or cfg.slam.odometry.source,
+           "map_odometry_source": metrics.get("map_odometry"),
            "reference": metrics.get("reference"), "wall_s": round(time.perf_counter() - t0, 2), "stopped": metrics.get("stopped")}
     out.update({k: metrics.get(k) for k in KEYS})
     st = metrics.get("stage_seconds") or {}
@@ -84,6 +86,9 @@ def main() -> int:
     ap.add_argument("--conditions", default=",".join(CONDITIONS), help="--grid: comma-separated query conditions")
     ap.add_argument("--sources", default=",".join(SOURCES), help="--grid: comma-separated odometry sources")
     ap.add_argument("--seed", type=int, default=None, help="town seed of both traversals (default: the dataset's 0)")
+    ap.add_argument("--map-odometry", default=None,
+                    help="build the map with this source (session.mapping.odometry; default: each row's own), "
+                         "e.g. stereo: every source localizes in one survey map")
     ap.add_argument("--root", type=Path, default=None, help="results root to use and keep (default: a temporary one)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     args = ap.parse_args()
@@ -94,9 +99,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="e2e-bench-") as tmp:
         root = args.root or Path(tmp)
         if args.grid:
+            sess = {"mapping": {"odometry": args.map_odometry}} if args.map_odometry else None
+            tag = f"-on-{args.map_odometry}-map" if args.map_odometry else ""
             for src in args.sources.split(","):
                 for cond in args.conditions.split(","):
-                    show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}", src, args.seed))
+                    show(run(f"synthetic-{cond}", args.map, args.method, args.frames, root, f"{cond}-{src}{tag}", src,
+                             args.seed, sess))
             return 0
         rows = {}
         # the same warm session without the threads beside the loop: the baseline of the overlap, same run

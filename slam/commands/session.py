@@ -31,7 +31,7 @@ _KEY_ROWS = (
 
 
 def _options(sequence: str, config: Optional[Path], odometry: Optional[str], place_recognition: Optional[str],
-             descriptor: Optional[str], ds: Optional[int]):
+             descriptor: Optional[str], ds: Optional[int], map_odometry: Optional[str] = None):
     from slam.pipeline.presets import preset_for
     from slam.pipeline.settings import load_session_config
 
@@ -44,6 +44,8 @@ def _options(sequence: str, config: Optional[Path], odometry: Optional[str], pla
         overrides.setdefault("descriptor", {})["name"] = descriptor
     if ds is not None:
         overrides.setdefault("place_recognition", {})["ds"] = ds
+    if map_odometry:
+        overrides.setdefault("session", {}).setdefault("mapping", {})["odometry"] = map_odometry
     name, preset = preset_for(sequence)
     return load_session_config(config, overrides, preset, name)
 
@@ -76,6 +78,7 @@ def register(app: typer.Typer) -> None:
         sequence: str = typer.Option(DEFAULT_QUERY, "--sequence", "-s", help="Query traversal (name or LOADER:PATH)."),
         map_ref: Optional[str] = typer.Option(None, "--map", "-m", help="Reference traversal of the map (default: the sequence's registered reference)."),
         odometry: Optional[str] = typer.Option(None, "--odometry", help=f"Odometry source ({', '.join(available_sources())})."),
+        map_odometry: Optional[str] = typer.Option(None, "--map-odometry", help="Odometry source the map is built with (default: --odometry's); e.g. a stereo survey map for a GPS or mono query."),
         place_recognition: Optional[str] = typer.Option(None, "--place-recognition", help=" | ".join(recognizers()) + "."),
         descriptor: Optional[str] = typer.Option(None, "--descriptor", help="Global image descriptor."),
         ds: Optional[int] = typer.Option(None, "--ds", help="Sequence length of the place recognizer."),
@@ -91,7 +94,7 @@ def register(app: typer.Typer) -> None:
         from slam.pipeline import run_session
         from slam.pipeline.viewer import ViewerOptions, check_viewer
 
-        cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds)
+        cfg = _options(sequence, config, odometry, place_recognition, descriptor, ds, map_odometry)
         if ground_truth is not None:
             cfg.session.evaluation.ground_truth = str(ground_truth)
         view = check_viewer(ViewerOptions(rerun, viewer))  # before the run: a missing extra costs no session

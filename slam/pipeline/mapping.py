@@ -87,13 +87,31 @@ def map_variant(cfg: EffectiveConfig, reference: str) -> str:
     beside the others instead of rebuilding (and so destroying) the one map of the reference.
     Finer settings (gates, training) are stage fingerprints inside a folder.
     """
+    cfg = map_config(cfg)
     c = cfg.slam
     opts = fingerprint(dataset_options(reference, cfg))[:8]
     return safe_name(f"{c.odometry.source}__{descriptor_key(cfg)}__{c.place_recognition.method}__{opts}")
 
 
+def map_config(cfg: EffectiveConfig) -> EffectiveConfig:
+    """The config the map is built and read with: ``cfg`` itself, or with ``odometry`` set to
+    ``session.mapping.odometry`` / ``odometry_params`` when given (the survey's source). Its
+    stage fingerprints are then those of a session run with that source: its map is reused."""
+    from dataclasses import replace
+
+    m = cfg.session.mapping
+    if m.odometry is None:
+        return cfg
+    from slam.config import OdometryConfig
+
+    odo = OdometryConfig(source=str(m.odometry), params=dict(m.odometry_params))
+    mapping = replace(m, odometry=None, odometry_params={})
+    return EffectiveConfig(replace(cfg.slam, odometry=odo), replace(cfg.session, mapping=mapping))
+
+
 def default_map_dir(cfg: EffectiveConfig, reference: str) -> Path:
-    """``<results>/maps/<reference>/<variant>`` (see ``map_variant``)."""
+    """``<results>/maps/<reference>/<variant>`` (see ``map_variant``; the map's source, ``map_config``)."""
+    cfg = map_config(cfg)
     return Path(cfg.slam.output.root) / "maps" / safe_name(reference) / map_variant(cfg, reference)
 
 
@@ -379,7 +397,9 @@ def _verified_info(cfg: EffectiveConfig) -> np.ndarray:
 
 def build_map(reference: str, cfg: EffectiveConfig, map_dir: Path | None = None, data_root: Path | None = None,
               progress: ProgressFn | None = None) -> MapBuildResult:
-    """Build (or resume building) the map of ``reference`` in ``map_dir``."""
+    """Build (or resume building) the map of ``reference`` in ``map_dir`` (with the map's own
+    odometry source, ``map_config``)."""
+    cfg = map_config(cfg)
     map_dir = Path(map_dir) if map_dir is not None else default_map_dir(cfg, reference)
     map_dir.mkdir(parents=True, exist_ok=True)
     return MapBuilder(reference, cfg, map_dir, data_root, progress).run()

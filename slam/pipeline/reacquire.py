@@ -215,7 +215,9 @@ class MatchPolicy:
             return self._contradicted(k, m, f"gated: {d:.1f} m from the estimate")
         # verify on the cadence, and whenever an unverified match would add nothing (none: always)
         every = 1 if tr.appearance_constraint == "none" else max(1, self.s.verification.every)
-        due = self.stats.accepted % every == 0 or self.skip_appearance(k, m.ref_idx)
+        share = self.s.verification.every_above_claim_share
+        unsure = share > 0 and tr.claim_sigma_m is not None and self.track.last_sigma > share * tr.claim_sigma_m
+        due = self.stats.accepted % every == 0 or unsure or self.skip_appearance(k, m.ref_idx)
         verified = self._verify(frame, m.ref_idx) if due else None
         if verified is not None and not self._agrees(pred, m.ref_idx, verified):
             verified = None  # a verified pose the estimate cannot be at: the geometry is wrong, not the place

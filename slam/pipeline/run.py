@@ -22,7 +22,7 @@ from slam.datasets.registry import default_reference, resolve_spec
 from slam.errors import ConfigError, SessionStoppedError
 from slam.fileio import atomic_write_json
 from slam.pipeline.mapfile import load_session_map
-from slam.pipeline.mapping import build_map, default_map_dir, open_dataset
+from slam.pipeline.mapping import build_map, default_map_dir, map_config, open_dataset
 from slam.pipeline.outputs import make_run_dir
 from slam.pipeline.results import read_session_truth
 from slam.pipeline.settings import EffectiveConfig
@@ -101,21 +101,24 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
         from slam.odometry_run import MONOCULAR_SOURCES
         from slam.pipeline.verify import MapStructure, ReferenceFeatures
 
-        # a monocular session's sensor is its one camera: no depth image in the verification; the
-        # reference frames carry the map's own structure instead (two map keyframes, their map poses)
+        # a monocular session's sensor is its one camera: no depth image of the query in the
+        # verification. A map built by one camera has no depth either: its reference frames carry
+        # the map's own structure instead (two map keyframes, their map poses). A map surveyed with
+        # depth (session.mapping.odometry stereo, rgbd, ...) gives a monocular query metric PnP.
         mono = cfg.slam.odometry.source in MONOCULAR_SOURCES
-        verifier = Verifier.for_dataset(query_ds, v.params, not mono)
+        map_mono = map_config(cfg).slam.odometry.source in MONOCULAR_SOURCES
+        verifier = Verifier.for_dataset(query_ds, v.params, not mono, reference_depth=not map_mono)
         if verifier is not None:
             ref_ds = smap.open_reference(cfg)
             # what verification reads of a reference frame: its place image, and its depth
-            # unless the map's own structure stands in for it (mono)
-            want = tuple(s for s in ref_ds.sensors if s in ("left", "rgb") or (s == "depth" and not mono))
+            # unless the map's own structure stands in for it (a monocular map)
+            want = tuple(s for s in ref_ds.sensors if s in ("left", "rgb") or (s == "depth" and not map_mono))
             ref_frame = lambda r: ref_ds.read(int(r), want or None)  # noqa: E731
-            if mono:
+            if map_mono:
                 ref_frame = MapStructure(ref_frame, smap.poses, query_ds.rig, v.params,
                                          cfg.session.relocalization.consistency_m).frame
-            kept = ReferenceFeatures.file_for(smap.dir, verifier, "map structure" if mono else "sensor depth",
-                                              smap.descriptors, *([smap.poses] if mono else []))
+            kept = ReferenceFeatures.file_for(smap.dir, verifier, "map structure" if map_mono else "sensor depth",
+                                              smap.descriptors, *([smap.poses] if map_mono else []))
             ref_store = ReferenceFeatures(ref_frame, verifier, kept, ref_ds.timestamps)
             ref_frame = ref_store.frame
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
@@ -234,7 +237,8 @@ class Session:
         metrics, ev = evaluate_session(self.query, self.query_ds, smap, cfg, trace, self.frames, cfg.slam.output.plots,
                                        self.truth)
         self.seconds["evaluate"] = time.perf_counter() - t0
-        metrics.update(odometry_health_metrics(trace, self.map_dir, cfg.slam.odometry.source, self.query))
+        map_source = map_config(cfg).slam.odometry.source
+        metrics.update(odometry_health_metrics(trace, self.map_dir, cfg.slam.odometry.source, self.query, map_source))
         loc_s = self.seconds["localize"]
         metrics.update({
             "session_scale": self.scale_info,
@@ -245,6 +249,7 @@ class Session:
             "map_stages_run": self.mres.stages_run,
             "position_input": self.position_input,
             "odometry": cfg.slam.odometry.source,
+            "map_odometry": map_source,  # the source the map was built with (session.mapping.odometry)
             "place_recognition": cfg.slam.place_recognition.method,
             "descriptor": cfg.slam.descriptor.name,
             "ds": int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)),

@@ -75,8 +75,10 @@ def session_scale(cfg: EffectiveConfig, smap) -> tuple[EffectiveConfig, dict[str
     return cfg, {**scale.to_json(), "derived": derived}
 
 
-def odometry_health_metrics(trace: LoopTrace, map_dir: Path, source: str, query: str) -> dict[str, Any]:
-    """odometry_* (the query's steps) and map_odometry_* (the reference chain) health keys; warns."""
+def odometry_health_metrics(trace: LoopTrace, map_dir: Path, source: str, query: str,
+                            map_source: str | None = None) -> dict[str, Any]:
+    """odometry_* (the query's steps) and map_odometry_* (the reference chain, built by
+    ``map_source``, default ``source``) health keys; warns."""
     from slam.pipeline.odometry import OdometryChain
     from slam.pipeline.odometry_health import odometry_health, report_health
 
@@ -86,7 +88,7 @@ def odometry_health_metrics(trace: LoopTrace, map_dir: Path, source: str, query:
     chain_file = map_dir / "odometry.npz"
     if chain_file.exists():
         c = OdometryChain.load(chain_file)
-        hm = odometry_health(c.ok, c.rel, source)  # warned about when the map was built
+        hm = odometry_health(c.ok, c.rel, map_source or source)  # warned about when the map was built
         out.update(hm.to_metrics("map_odometry_"))
     return out
 

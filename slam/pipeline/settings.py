@@ -29,6 +29,12 @@ class MappingParams:
     # training window frame picks one of the copies; slam.vpr_run.reference_augmentation). None:
     # the descriptor's default, as slam vpr (slam.pipeline.recognition.default_augment)
     augment_copies: int | None = None
+    # the odometry source the map is built with (None: the session's own, ``odometry.source``) and
+    # its parameters: a survey map (stereo, LiDAR) once, then queries with whatever a vehicle
+    # carries (mono, GPS) localize in it; the map folder is that source's (mapping.map_variant), so
+    # a stereo session's map is reused, not rebuilt
+    odometry: str | None = None
+    odometry_params: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -102,6 +108,10 @@ class VerificationParams:
 
     enabled: bool = True  # where images and calibration allow
     every: int = 5  # verify every n-th accepted match while tracking (each one loads the reference frame)
+    # ... and every accepted match while the estimate's position sigma is above this share of
+    # tracking.claim_sigma_m: there a verification decides whether the system can claim its pose
+    # (an odometry that drifts metres a frame, GPS); 0: the cadence alone
+    every_above_claim_share: float = 0.5
     # keyword arguments of loop_closure.verification.verify for the localization session's matches
     # (features, min_inliers, ratio, ransac_px, max_depth); the mapping session's loop closures
     # keep verify's defaults (a false loop bends the whole map)

@@ -36,29 +36,34 @@ class Verification:
 class Verifier:
     """Verifies matches between frames of traversals recorded with one camera (same K)."""
 
-    def __init__(self, rig: StereoRig, params: dict, depth: bool = True) -> None:
+    def __init__(self, rig: StereoRig, params: dict, depth: bool = True, reference_depth: bool | None = None) -> None:
         self.rig = rig
         self.params = dict(params)
         self.depth = depth
+        # a reference frame's depth image: the map's sensor, which need not be the query's
+        self.reference_depth = depth if reference_depth is None else bool(reference_depth)
         # the last query image and its features: a frame verified against several places (its
         # match, then the map place nearest the estimate; the candidates of a relocalization)
         # is detected once
         self._query: tuple[np.ndarray, object] | None = None
 
     @staticmethod
-    def for_dataset(dataset: Dataset, params: dict | None = None, depth: bool = True) -> "Verifier | None":
+    def for_dataset(dataset: Dataset, params: dict | None = None, depth: bool = True,
+                    reference_depth: bool | None = None) -> "Verifier | None":
         """A verifier when the dataset has a calibrated camera; None otherwise (e.g. Nordland's
         uncalibrated 64x32 frames): matches then stay appearance-only. ``params``: keyword
         arguments of ``loop_closure.verification.verify`` (default: its own defaults). ``depth``
         False: the session's sensor is one camera (monocular odometry): the frames' depth images
-        are not its data, so matches verify by the essential matrix (rotation, no metric pose)."""
+        are not its data, so matches verify by the essential matrix (rotation, no metric pose).
+        ``reference_depth``: whether the reference frames' depth images are the map's data (None:
+        as ``depth``); a map surveyed with depth gives a monocular query metric PnP."""
         if dataset.rig is None:
             return None
-        return Verifier(dataset.rig, params or {}, depth)
+        return Verifier(dataset.rig, params or {}, depth, reference_depth)
 
-    def _depth(self, frame: Frame) -> np.ndarray | None:
+    def _depth(self, frame: Frame, reference: bool = False) -> np.ndarray | None:
         d = frame.images.get(MAP_DEPTH)  # the map's own structure (MapStructure), on a reference frame
-        if d is None and self.depth:
+        if d is None and (self.reference_depth if reference else self.depth):
             d = frame.images.get("depth")
         if d is None:
             return None
@@ -70,16 +75,16 @@ class Verifier:
     def features(self) -> str:
         return str(self.params.get("features", "orb"))
 
-    def frame_features(self, frame: Frame):
+    def frame_features(self, frame: Frame, reference: bool = False):
         """``loop_closure.verification.ImageFeatures`` of a frame (its place image, with its depth
-        or, on a reference frame, the map's), as ``verify`` would compute them; None without a
-        place image."""
+        or, on a reference frame (``reference``), the map's), as ``verify`` would compute them;
+        None without a place image."""
         from loop_closure.verification import extract_features
 
         name = place_image_name(frame)
         if name is None:
             return None
-        return extract_features(frame.images[name], self.features, depth=self._depth(frame))
+        return extract_features(frame.images[name], self.features, depth=self._depth(frame, reference))
 
     def _query_features(self, query: Frame):
         """``frame_features`` of the query, kept for the next call on the same image object."""
@@ -105,7 +110,7 @@ class Verifier:
         if ref_image is None:
             if name is None or name not in ref.images:
                 return None
-            ref_image, ref_depth = ref.images[name], self._depth(ref)
+            ref_image, ref_depth = ref.images[name], self._depth(ref, reference=True)
         elif name is None:
             return None
         try:
@@ -229,7 +234,7 @@ class ReferenceFeatures:
             self.hits += 1
             return Frame(r, float(self.ts[r]), {FEATURES_KEY: f})
         ref = self.read(r)
-        f = self.verifier.frame_features(ref)
+        f = self.verifier.frame_features(ref, reference=True)
         if f is None:
             return ref
         self._feats[r] = f

@@ -28,3 +28,11 @@ def test_two_sources_maps_coexist_and_are_reused(tmp_path):
     assert build_map("synthetic-day", stereo, d_stereo).stages_run == []
     assert build_map("synthetic-day", gps, d_gps).stages_run == []
     assert (d_stereo / "odometry.npz").exists() and (d_gps / "odometry.npz").exists()
+    # a GPS query in the stereo survey map (session.mapping.odometry): the stereo map, reused as is
+    survey = load_session_config(None, {
+        "output": {"root": str(tmp_path)}, "odometry": {"source": "gps"},
+        "session": {"mapping": {"odometry": "stereo"}, "dataset_options": {"frames": 24, "width": 128, "height": 96}}},
+        preset, name)
+    assert default_map_dir(survey, "synthetic-day") == d_stereo
+    assert build_map("synthetic-day", survey).stages_run == []
+    assert survey.slam.odometry.source == "gps"  # the query's own source is untouched

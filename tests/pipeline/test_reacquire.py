@@ -68,14 +68,14 @@ class TruthVerifier:
         return _Verified(inverse(self.gt[k]) @ self.ref[r])
 
 
-def run(session: dict, n=200, outage=range(0), odo_fail=range(0), verifier=True):
+def run(session: dict, n=200, outage=range(0), odo_fail=range(0), verifier=True, trans_sigma_m=0.1):
     rng = np.random.default_rng(5)
     ref = route(n, 3.0)
     gt = route(n, 3.0, lateral=1.0)
     cfg = load_session_config(None, {"session": nested(session)})
     ver = TruthVerifier(ref, gt) if verifier else None
     loc = Localizer(cfg, ref, AliasedRecognizer(ref, gt, outage), (0, 1), ver, _Frame)
-    info = np.diag([1e4] * 3 + [1e2] * 3)
+    info = np.diag([1e4] * 3 + [trans_sigma_m**-2] * 3)
     online = np.full((n, 4, 4), np.nan)
     claimed = np.zeros(n, bool)
     for k in range(n):
@@ -153,6 +153,25 @@ def test_agreeing_verified_poses_relocalize_on_their_own():
     # no verifier, no geometry: the appearance window decides, as before
     unverified, _ = run({"consistency_window": 16}, verifier=False)
     assert unverified.time_to_first_reloc_frames == slow.time_to_first_reloc_frames
+
+
+def test_an_unsure_estimate_verifies_every_match_a_sure_one_keeps_the_cadence():
+    """verification.every_above_claim_share: while the estimate's sigma is above that share of the
+    claim sigma (an odometry that drifts metres a frame, as GPS differences do) every accepted
+    match is verified, not every 5th: there a verification decides whether the pose is claimed.
+    With a precise odometry the estimate never gets there and the cadence alone runs."""
+    def calls(session, **kw):
+        m, loc = run(session, **kw)
+        return m, loc.policy.verifier.calls, loc.stats.verified
+
+    sure_on = calls({})
+    sure_off = calls({"every_above_claim_share": 0.0})
+    assert sure_on[1:] == sure_off[1:]  # nothing changes where the estimate is sure
+    weak = {"trans_sigma_m": 2.0}
+    on, n_on, v_on = calls({}, **weak)
+    off, n_off, v_off = calls({"every_above_claim_share": 0.0}, **weak)
+    assert v_on > 1.5 * v_off and n_on > n_off  # measured: 65 verified against 33
+    assert on.reloc_precision >= off.reloc_precision and on.reloc_recall >= off.reloc_recall
 
 
 def test_map_tracking_bridges_an_outage_of_recognizer_and_odometry():

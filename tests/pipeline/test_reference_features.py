@@ -81,3 +81,22 @@ def test_a_query_frame_verified_twice_is_detected_once(day, monkeypatch):
     calls.clear()
     v.verify(day[23], day[22])
     assert len(calls) == 2  # another query frame: detected again
+
+
+def test_a_monocular_query_in_a_map_surveyed_with_depth_gets_a_metric_pose(day):
+    """session.mapping.odometry: the map's sensor (depth) is not the query's (one camera). The
+    query's own depth image is never read; the reference's is, and PnP gives the metric pose that
+    a session with depth on both sides gets (the query's depth plays no part in it)."""
+    from slam.pipeline.verify import Verifier
+
+    params = {"features": "sift", "min_inliers": 13}
+    q, ref = day[21], day[20]
+    both = Verifier(day.rig, params).verify(q, ref)
+    mono_in_survey = Verifier(day.rig, params, depth=False, reference_depth=True)
+    got = mono_in_survey.verify(q, ref)
+    assert got is not None and got.T_query_ref is not None  # metric
+    np.testing.assert_allclose(got.T_query_ref, both.T_query_ref, atol=1e-9)
+    assert mono_in_survey._depth(q) is None and mono_in_survey._depth(ref, reference=True) is not None
+    # a monocular map (no depth on either side): the essential matrix, a rotation and no pose
+    mono = Verifier(day.rig, params, depth=False).verify(q, ref)
+    assert mono is None or (mono.T_query_ref is None and mono.R_query_ref is not None)

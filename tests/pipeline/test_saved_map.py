@@ -321,3 +321,25 @@ def test_a_stop_is_not_hidden_by_an_error_in_the_frames_read_ahead(built, tmp_pa
     err = capsys.readouterr().err
     assert "stopped at frame 45" in err and "unreadable" not in err
     assert json.loads((out / "metrics.json").read_text())["frames"] == 45
+
+
+@pytest.mark.timeout(900)
+def test_a_mono_query_localizes_in_the_stereo_survey_map_without_rebuilding_it(built):
+    """`slam run --odometry mono --map-odometry stereo`: the stereo map as it is (no stage runs, no
+    second map folder); the query's steps are the mono source's; the reference frames verify with
+    the survey's depth: the features kept for the stereo sessions ("sensor depth") are the ones
+    read, where a monocular map would add its own "map structure" file."""
+    root, _, map_dir = built
+    kept = sorted(p.name for p in map_dir.glob("verification_features-*.npz"))
+    assert kept  # the stereo sessions verified against this map
+    cfg = root / "cfg-mono.yaml"  # the same map (loader options), a shorter query
+    cfg.write_text(f"output: {{root: {root / 'results'}}}\n"
+                   f"session: {{dataset_options: {{frames: {FRAMES}, width: 128, height: 96}}, max_frames: 30}}\n")
+    out = root / "mono-in-stereo"
+    assert main(["run", "--config", str(cfg), "--odometry", "mono", "--map-odometry", "stereo",
+                 "--output", str(out), "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["map_stages_run"] == [] and Path(m["map_dir"]) == map_dir.resolve()
+    assert (m["odometry"], m["map_odometry"]) == ("mono", "stereo")
+    assert len(list((root / "results" / "maps" / "synthetic-day").iterdir())) == 1
+    assert sorted(p.name for p in map_dir.glob("verification_features-*.npz")) == kept
