@@ -156,7 +156,7 @@ def test_agreeing_verified_poses_relocalize_on_their_own():
 
 
 def test_an_unsure_estimate_verifies_every_match_a_sure_one_keeps_the_cadence():
-    """verification.every_above_claim_share: while the estimate's sigma is above that share of the
+    """verification.every_above_claim_share (off by default): while the estimate's sigma is above that share of the
     claim sigma (an odometry that drifts metres a frame, as GPS differences do) every accepted
     match is verified, not every 5th: there a verification decides whether the pose is claimed.
     With a precise odometry the estimate never gets there and the cadence alone runs."""
@@ -164,12 +164,12 @@ def test_an_unsure_estimate_verifies_every_match_a_sure_one_keeps_the_cadence():
         m, loc = run(session, **kw)
         return m, loc.policy.verifier.calls, loc.stats.verified
 
-    sure_on = calls({})
-    sure_off = calls({"every_above_claim_share": 0.0})
+    sure_on = calls({"every_above_claim_share": 0.5})
+    sure_off = calls({})
     assert sure_on[1:] == sure_off[1:]  # nothing changes where the estimate is sure
     weak = {"trans_sigma_m": 2.0}
-    on, n_on, v_on = calls({}, **weak)
-    off, n_off, v_off = calls({"every_above_claim_share": 0.0}, **weak)
+    on, n_on, v_on = calls({"every_above_claim_share": 0.5}, **weak)
+    off, n_off, v_off = calls({}, **weak)
     assert v_on > 1.5 * v_off and n_on > n_off  # measured: 65 verified against 33
     assert on.reloc_precision >= off.reloc_precision and on.reloc_recall >= off.reloc_recall
 
