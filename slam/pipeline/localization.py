@@ -56,7 +56,7 @@ class Localizer:
 
     def __init__(self, cfg: EffectiveConfig, map_poses: np.ndarray, recognizer, axes: tuple[int, int],
                  verifier=None, ref_frame=None, positions_abs: np.ndarray | None = None,
-                 gps: dict | None = None) -> None:
+                 gps: dict | None = None, map_covariances: np.ndarray | None = None) -> None:
         from slam.pipeline.scale import resolve_from_spacing
 
         cfg = resolve_from_spacing(cfg, map_poses)  # a bare Localizer; the session passes the measured scale
@@ -77,6 +77,13 @@ class Localizer:
         self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
         self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
         self.gps, self.gps_join = dict(gps or {}), GpsJoin(self.track.map_poses, axes)  # frame -> own GpsFix
+        # With the query's own fixes in the graph, a verified pose and a fix are two absolute
+        # measurements: the verified constraint carries the map pose's own uncertainty too (its
+        # marginal in the map's graph), or a map that is itself GPS would override the fixes with
+        # its own GPS errors. Without fixes the map frame is the reference: its common offset is
+        # the gauge, and the constraints stay as verified.
+        if self.gps and map_covariances is not None:
+            self.policy.map_covariances = np.asarray(map_covariances, np.float64)
         self.metric = OnlineScale.for_session(cfg, self.gps)  # a borrowed scale: travel by the map too
         self.policy.map_travel = self.metric is not None
         self.score_rows = False  # windows ask for every place's score (SessionLoop: for its plot)

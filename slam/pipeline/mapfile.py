@@ -162,6 +162,9 @@ class SessionMap:
     model_info: dict[str, Any]
     T_gt_map: np.ndarray | None  # evaluation only
     gt_poses: np.ndarray | None  # (N, 4, 4) reference ground truth in its own frame, evaluation only
+    # (N, 6, 6) marginal covariance of each map pose from the map's graph (rotation, translation;
+    # body frame), or None for a map saved without them
+    pose_covariances: np.ndarray | None = None
 
     def open_reference(self, cfg: EffectiveConfig) -> Dataset:
         from slam.datasets.registry import open_sequence
@@ -199,7 +202,23 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
         poses, D, getattr(data, "thumbnails", None), axes, rec, info,
         None if meta.get("T_gt_map") is None else np.asarray(meta["T_gt_map"], dtype=np.float64),
         _load_gt(gt_path),
+        _load_covariances(Path(map_dir), len(poses)),
     )
+
+
+def _load_covariances(map_dir: Path, n: int) -> np.ndarray | None:
+    from slam.pipeline.mapping import COVARIANCES
+
+    path = map_dir / COVARIANCES
+    if not path.exists():
+        return None
+    try:
+        c = np.load(path)
+    except (ValueError, OSError, EOFError) as exc:
+        raise MapError(f"{path}: unreadable ({exc}); rebuild the map with `slam map`") from None
+    if c.shape != (n, 6, 6) or not np.all(np.isfinite(c)):
+        raise MapError(f"{path}: expected ({n}, 6, 6) finite covariances, got {c.shape}; rebuild the map with `slam map`")
+    return c
 
 
 def _load_gt(path: Path) -> np.ndarray | None:

@@ -42,6 +42,7 @@ from slam.pipeline.verify import Verifier
 log = logging.getLogger(__name__)
 
 MAP_META = "session_map.json"
+COVARIANCES = "graph_covariances.npy"  # (N, 6, 6) marginal covariance of every map pose (graph stage)
 
 # The stages and what each reads (the fingerprints come from this, see stages.StageSpec). A stage
 # whose code changes its products for the same inputs bumps its version.
@@ -256,10 +257,12 @@ class MapBuilder:
 
     # 4. pose graph -----------------------------------------------------------------------------
     def graph(self, chain: OdometryChain, loops: list[dict]) -> np.ndarray:
-        path = self.dir / "graph_poses.npy"
-        if self.stages.done("graph", self.fp["graph"]) and path.exists():
+        path, cov_path = self.dir / "graph_poses.npy", self.dir / COVARIANCES
+        if self.stages.done("graph", self.fp["graph"]) and path.exists() and cov_path.exists():
             self._p("map: pose graph", 1, 1)
             return np.load(path)
+        # (a map of a release before the covariances re-solves its graph: the same poses, now with
+        # their marginals; the stages after it keep their fingerprints and are not rerun)
         from backend.graph import PoseGraph
         from backend.types import PoseGraphParams
 
@@ -297,9 +300,14 @@ class MapBuilder:
         # LM with the robust kernels (GNC cannot clone the custom position-only factors, see report)
         stats = g.optimize_batch("lm")
         poses = g.trajectory(0).poses
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.save(f, poses)
+        # each pose's marginal covariance (6, 6; rotation then translation, its body frame): what
+        # the map itself is sure of, for sessions that weigh the map against other absolute
+        # measurements (their own GPS, Track.add_constraint)
+        cov = np.stack([g.marginal_covariance(NodeKey(0, k)) for k in range(self.n)])
+        for p_, a in ((path, poses), (cov_path, cov)):
+            with atomic_path(p_) as tmp:
+                with open(tmp, "wb") as f:
+                    np.save(f, a)
         self.stages.mark("graph", self.fp["graph"], gps=n_gps, loops=len(loops), outliers=len(stats.outliers),
                          final_error=stats.final_error)
         self._p("map: pose graph", 1, 1)

@@ -58,6 +58,7 @@ class MatchPolicy:
                               f"got {s.tracking.appearance_constraint!r}")
         self.s, self.track, self.min_score = s, track, min_score
         self.verifier, self.ref_frame = verifier, ref_frame
+        self.map_covariances: np.ndarray | None = None  # (N, 6, 6), added to verified constraints (Localizer)
         self.clock = clock if clock is not None else StageClock()
         r = s.relocalization
         self.cands, self.contra = (deque(maxlen=max(1, 2 * r.consistency_window)) for _ in range(2))  # _Candidate
@@ -274,6 +275,9 @@ class MatchPolicy:
         """Into the graph; False when the backend's chi2 gate rejects it."""
         tr, v = self.s.tracking, self.s.verification
         info = information_from_sigmas(np.radians(v.sigma_deg), v.sigma_m)
+        if T_q_r is not None and self.map_covariances is not None:
+            # the between factor's error lives in the map pose's body frame, where its marginal is
+            info = np.linalg.inv(np.linalg.inv(info) + self.map_covariances[r])
         T, rot = T_q_r, (self.rotation[2] if self.rotation is not None and self.rotation[:2] == (k, r) else None)
         if T is None and rot is None and self.skip_appearance(k, r):
             return True  # an agreeing appearance match with no geometry: evidence for the state, not a factor

@@ -123,7 +123,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
             ref_frame = ref_store.frame
     odo = OnlineOdometry(query_ds, cfg.slam.odometry.source, cfg.slam.odometry.params, frames)
     loc = Localizer(cfg, smap.poses, smap.recognizer, smap.axes, verifier, ref_frame, positions_abs,
-                    query_fixes(cfg, smap.dir, query_ds, frames))
+                    query_fixes(cfg, smap.dir, query_ds, frames), smap.pose_covariances)
     loop = SessionLoop(loc, odo, descriptor, place_image, frames, cfg.session.parallel_recognizer,
                        cfg.session.parallel_localizer)
     pending: deque = deque()  # (k, frame, future outcome), oldest first

@@ -110,12 +110,14 @@ class VerificationParams:
     every: int = 5  # verify every n-th accepted match while tracking (each one loads the reference frame)
     # ... and every accepted match while the estimate's position sigma is above this share of
     # tracking.claim_sigma_m: there a verification decides whether the system can claim its pose
-    # (an odometry that drifts metres a frame, GPS). 0 (default): the cadence alone. Measured at
-    # 0.5 on the town (seed 0): mono +0.03-0.06 recall, GPS in a stereo survey map 0.859 / 0.972
-    # -> 0.870 / 0.980 at night; but in a map that is itself GPS, the verified poses (sigma 0.5 m)
-    # pull the track onto the map's own GPS errors: night fused 3.25 -> 3.36 m, worse than the GPS
-    # alone (3.35 m). Off until a constraint carries the map pose's own uncertainty.
-    every_above_claim_share: float = 0.0
+    # (an odometry that drifts metres a frame: GPS, a mono chain between fixes); 0: the cadence
+    # alone. A priori half the claim sigma, not swept. Measured on the town (seed 0 / untuned seed
+    # 1): mono night 0.770 / 0.984 -> 0.800 / 0.985 and 0.693 / 0.935 -> 0.748 / 0.944; GPS in a
+    # stereo survey map 0.857 / 0.972 -> 0.861 / 0.982 at night. It needs the map poses' own
+    # uncertainty on the verified constraints of a session with its own GPS (Localizer): without
+    # it, in a map that is itself GPS, the extra verified poses pulled the fused track onto the
+    # map's GPS errors (night 3.36 m, worse than the GPS alone, 3.35 m; with it 3.06 m)
+    every_above_claim_share: float = 0.5
     # keyword arguments of loop_closure.verification.verify for the localization session's matches
     # (features, min_inliers, ratio, ransac_px, max_depth); the mapping session's loop closures
     # keep verify's defaults (a false loop bends the whole map)

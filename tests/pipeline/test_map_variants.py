@@ -1,5 +1,6 @@
 """Maps of one reference built with different odometry sources live side by side and are reused."""
 
+import numpy as np
 import pytest
 
 from slam.pipeline import build_map, default_map_dir, load_session_config
@@ -36,3 +37,20 @@ def test_two_sources_maps_coexist_and_are_reused(tmp_path):
     assert default_map_dir(survey, "synthetic-day") == d_stereo
     assert build_map("synthetic-day", survey).stages_run == []
     assert survey.slam.odometry.source == "gps"  # the query's own source is untouched
+
+    # every map pose's marginal covariance is kept (graph stage): the GPS map knows it is less sure
+    from slam.pipeline.mapfile import load_session_map
+    from slam.pipeline.mapping import COVARIANCES
+
+    sig = {}
+    for d in (d_stereo, d_gps):
+        c = load_session_map(d, stereo).pose_covariances
+        assert c.shape == (24, 6, 6) and np.all(np.linalg.eigvalsh(c) > 0)
+        sig[d] = float(np.median(np.sqrt(np.trace(c[:, 3:, 3:], axis1=1, axis2=2))))
+    assert sig[d_gps] > sig[d_stereo]
+    # a map saved before the covariances re-solves its graph once, to the same poses, and only that
+    poses = np.load(d_stereo / "graph_poses.npy")
+    (d_stereo / COVARIANCES).unlink()
+    assert build_map("synthetic-day", stereo, d_stereo).stages_run == ["graph"]
+    np.testing.assert_array_equal(np.load(d_stereo / "graph_poses.npy"), poses)
+    assert (d_stereo / COVARIANCES).exists()

@@ -156,7 +156,7 @@ def test_agreeing_verified_poses_relocalize_on_their_own():
 
 
 def test_an_unsure_estimate_verifies_every_match_a_sure_one_keeps_the_cadence():
-    """verification.every_above_claim_share (off by default): while the estimate's sigma is above that share of the
+    """verification.every_above_claim_share: while the estimate's sigma is above that share of the
     claim sigma (an odometry that drifts metres a frame, as GPS differences do) every accepted
     match is verified, not every 5th: there a verification decides whether the pose is claimed.
     With a precise odometry the estimate never gets there and the cadence alone runs."""
@@ -164,14 +164,43 @@ def test_an_unsure_estimate_verifies_every_match_a_sure_one_keeps_the_cadence():
         m, loc = run(session, **kw)
         return m, loc.policy.verifier.calls, loc.stats.verified
 
-    sure_on = calls({"every_above_claim_share": 0.5})
-    sure_off = calls({})
+    sure_on = calls({})
+    sure_off = calls({"every_above_claim_share": 0.0})
     assert sure_on[1:] == sure_off[1:]  # nothing changes where the estimate is sure
     weak = {"trans_sigma_m": 2.0}
-    on, n_on, v_on = calls({"every_above_claim_share": 0.5}, **weak)
-    off, n_off, v_off = calls({}, **weak)
+    on, n_on, v_on = calls({}, **weak)
+    off, n_off, v_off = calls({"every_above_claim_share": 0.0}, **weak)
     assert v_on > 1.5 * v_off and n_on > n_off  # measured: 65 verified against 33
     assert on.reloc_precision >= off.reloc_precision and on.reloc_recall >= off.reloc_recall
+
+
+def test_a_session_with_its_own_gps_weighs_a_verified_pose_with_the_map_poses_uncertainty():
+    """The map's marginal covariance of place r is added to a verified constraint's covariance
+    when the session fuses its own GPS fixes (two absolute measurements); without fixes the map
+    frame is the reference and the verified information stays as it is."""
+    n = 50
+    ref = route(n, 3.0)
+    cov = np.zeros((n, 6, 6))
+    cov[:] = np.diag([1e-4] * 3 + [4.0] * 3)  # the map sure of its rotations, 2 m in position
+    cfg = load_session_config(None, {})
+    got = []
+
+    def capture(loc):  # the information the graph would get (no session node needed)
+        loc.track.add_constraint = lambda k, r, T, info, score: got.append(info) is None
+        return loc
+
+    T = np.eye(4)
+    fixes = {0: object()}
+    with_gps = capture(Localizer(cfg, ref, AliasedRecognizer(ref, ref), (0, 1), gps=fixes, map_covariances=cov))
+    assert with_gps.policy.map_covariances is not None
+    with_gps.policy._add_constraint(3, 3, T, 0.9)
+    without = capture(Localizer(cfg, ref, AliasedRecognizer(ref, ref), (0, 1), map_covariances=cov))
+    assert without.policy.map_covariances is None
+    without.policy._add_constraint(3, 3, T, 0.9)
+    v = with_gps.s.verification
+    plain = np.linalg.inv(got[1])
+    np.testing.assert_allclose(np.sqrt(np.diag(plain))[3:], v.sigma_m, rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.inv(got[0]), plain + cov[3], rtol=1e-9)
 
 
 def test_map_tracking_bridges_an_outage_of_recognizer_and_odometry():
