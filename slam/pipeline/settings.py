@@ -112,7 +112,7 @@ class VerificationParams:
     # tracking.claim_sigma_m: there a verification decides whether the system can claim its pose
     # (an odometry that drifts metres a frame: GPS, a mono chain between fixes); 0: the cadence
     # alone. A priori half the claim sigma, not swept. Measured on the town (seed 0 / untuned seed
-    # 1): mono night 0.770 / 0.984 -> 0.800 / 0.985 and 0.693 / 0.935 -> 0.748 / 0.944; GPS in a
+    # 1): mono night 0.770 / 0.984 -> 0.800 / 0.985 and 0.693 / 0.935 -> 0.750 / 0.946; GPS in a
     # stereo survey map 0.857 / 0.972 -> 0.861 / 0.982 at night. It needs the map poses' own
     # uncertainty on the verified constraints of a session with its own GPS (Localizer): without
     # it, in a map that is itself GPS, the extra verified poses pulled the fused track onto the
