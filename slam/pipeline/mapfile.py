@@ -23,6 +23,7 @@ log = logging.getLogger(__name__)
 
 META = "session_map.json"
 STORE = "map"
+COVARIANCES = "graph_covariances.npy"  # (N, 6, 6) marginal covariance of every map pose (the graph stage)
 
 
 def gt_alignment(poses: np.ndarray, ds: Dataset, depth_m: float | None = None) -> np.ndarray | None:
@@ -207,8 +208,6 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
 
 
 def _load_covariances(map_dir: Path, n: int) -> np.ndarray | None:
-    from slam.pipeline.mapping import COVARIANCES
-
     path = map_dir / COVARIANCES
     if not path.exists():
         return None

@@ -30,6 +30,7 @@ from slam.errors import MapError
 from slam.fileio import atomic_path, atomic_write_json
 from slam.pipeline.adapters import gps_by_frame, gps_measurement, planar_axes, planar_positions, rig_up
 from slam.pipeline.framepass import run_frame_pass
+from slam.pipeline.mapfile import COVARIANCES
 from slam.pipeline.odometry import OdometryChain
 from slam.pipeline.odometry_health import odometry_health, report_health
 from slam.pipeline.outputs import safe_name
@@ -42,7 +43,6 @@ from slam.pipeline.verify import Verifier
 log = logging.getLogger(__name__)
 
 MAP_META = "session_map.json"
-COVARIANCES = "graph_covariances.npy"  # (N, 6, 6) marginal covariance of every map pose (graph stage)
 
 # The stages and what each reads (the fingerprints come from this, see stages.StageSpec). A stage
 # whose code changes its products for the same inputs bumps its version.

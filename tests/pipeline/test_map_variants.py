@@ -40,7 +40,7 @@ def test_two_sources_maps_coexist_and_are_reused(tmp_path):
 
     # every map pose's marginal covariance is kept (graph stage): the GPS map knows it is less sure
     from slam.pipeline.mapfile import load_session_map
-    from slam.pipeline.mapping import COVARIANCES
+    from slam.pipeline.mapfile import COVARIANCES
 
     sig = {}
     for d in (d_stereo, d_gps):
