@@ -273,7 +273,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ds", default=",".join(map(str, DS)), type=lambda s: [int(v) for v in s.split(",")])
     ap.add_argument("--descriptors", default=f"patchnorm,{ONNX}", type=lambda s: s.split(","))
     ap.add_argument("--seed", type=int, default=0, help="DeepSeqSLAM's seed and the augmentation's")
-    ap.add_argument("--cache", default=str(Path.home() / ".cache" / "deepseqslam" / "descriptors"))
+    from slam.fileio import default_cache_dir
+
+    ap.add_argument("--cache", default=str(default_cache_dir() / "descriptors"),
+                    help="descriptor cache ($SLAM_CACHE/descriptors, else ~/.cache/deepseqslam/descriptors)")
     ap.add_argument("--no-cache", action="store_true")
     args = ap.parse_args(argv)
     bad = [m for m in args.methods if m not in METHODS]

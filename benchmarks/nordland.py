@@ -217,7 +217,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--odometry-noise", type=float, default=1.0,
                     help="multiply every simulated wheel-odometry noise term (slam.positions.OdometryNoise) by this")
     ap.add_argument("--tunnels", choices=("include", "exclude"), default="include")
-    ap.add_argument("--cache", default=str(Path.home() / ".cache" / "deepseqslam" / "descriptors"))
+    from slam.fileio import default_cache_dir
+
+    ap.add_argument("--cache", default=str(default_cache_dir() / "descriptors"),
+                    help="descriptor cache ($SLAM_CACHE/descriptors, else ~/.cache/deepseqslam/descriptors)")
     ap.add_argument("--no-cache", action="store_true")
     args = ap.parse_args(argv)
     bad = [m for m in args.methods if m not in METHODS]
