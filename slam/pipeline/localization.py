@@ -69,21 +69,20 @@ class Localizer:
         self.uses_positions = getattr(getattr(recognizer, "settings", None), "position_frame", None) is not None
         tr = self.s.tracking
         min_score = tr.min_score if tr.min_score is not None else cfg.slam.place_recognition.min_score
-        self.policy = MatchPolicy(self.s, self.track, min_score, verifier, ref_frame, self.clock)
-        self.desc: list[np.ndarray] = []
-        self.positions: list[np.ndarray] = []  # the recognizer's position input of each frame
-        # failed odometry steps in a row; travel and frames since the last accepted match; losses
-        self.odo_failures, self.dist_since_accept, self.frames_since_accept, self.losses = 0, 0.0, 0, 0
-        self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
-        self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
         self.gps, self.gps_join = dict(gps or {}), GpsJoin(self.track.map_poses, axes)  # frame -> own GpsFix
         # With the query's own fixes in the graph, a verified pose and a fix are two absolute
         # measurements: the verified constraint carries the map pose's own uncertainty too (its
         # marginal in the map's graph), or a map that is itself GPS would override the fixes with
         # its own GPS errors. Without fixes the map frame is the reference: its common offset is
         # the gauge, and the constraints stay as verified.
-        if self.gps and map_covariances is not None:
-            self.policy.map_covariances = np.asarray(map_covariances, np.float64)
+        self.policy = MatchPolicy(self.s, self.track, min_score, verifier, ref_frame, self.clock,
+                                  map_covariances if self.gps else None)
+        self.desc: list[np.ndarray] = []
+        self.positions: list[np.ndarray] = []  # the recognizer's position input of each frame
+        # failed odometry steps in a row; travel and frames since the last accepted match; losses
+        self.odo_failures, self.dist_since_accept, self.frames_since_accept, self.losses = 0, 0.0, 0, 0
+        self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
+        self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
         self.metric = OnlineScale.for_session(cfg, self.gps)  # a borrowed scale: travel by the map too
         self.policy.map_travel = self.metric is not None
         self.score_rows = False  # windows ask for every place's score (SessionLoop: for its plot)

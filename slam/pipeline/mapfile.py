@@ -208,20 +208,21 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
 
 
 def _load_covariances(map_dir: Path, n: int) -> np.ndarray | None:
+    """Every map pose's marginal covariance (N, 6, 6), or None for a map saved without them."""
     path = map_dir / COVARIANCES
-    if not path.exists():
-        return None
-    try:
-        c = np.load(path)
-    except (ValueError, OSError, EOFError) as exc:
-        raise MapError(f"{path}: unreadable ({exc}); rebuild the map with `slam map`") from None
-    if c.shape != (n, 6, 6) or not np.all(np.isfinite(c)):
+    c = _load_optional(path)
+    if c is not None and (c.shape != (n, 6, 6) or not np.all(np.isfinite(c))):
         raise MapError(f"{path}: expected ({n}, 6, 6) finite covariances, got {c.shape}; rebuild the map with `slam map`")
     return c
 
 
 def _load_gt(path: Path) -> np.ndarray | None:
     """The reference's ground truth per keyframe (evaluation only), or None."""
+    return _load_optional(path)
+
+
+def _load_optional(path: Path) -> np.ndarray | None:
+    """An optional array of the map folder: None when absent; a damaged one is a MapError."""
     if not path.exists():
         return None
     try:

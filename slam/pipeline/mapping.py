@@ -111,8 +111,7 @@ def map_config(cfg: EffectiveConfig) -> EffectiveConfig:
 
 
 def default_map_dir(cfg: EffectiveConfig, reference: str) -> Path:
-    """``<results>/maps/<reference>/<variant>`` (see ``map_variant``; the map's source, ``map_config``)."""
-    cfg = map_config(cfg)
+    """``<results>/maps/<reference>/<variant>`` (see ``map_variant``: named by the map's source, ``map_config``)."""
     return Path(cfg.slam.output.root) / "maps" / safe_name(reference) / map_variant(cfg, reference)
 
 

@@ -50,7 +50,7 @@ class MatchPolicy:
     """
 
     def __init__(self, s: SessionParams, track: Track, min_score: float, verifier=None, ref_frame=None,
-                 clock=None) -> None:
+                 clock=None, map_covariances: np.ndarray | None = None) -> None:
         from slam.pipeline.timing import StageClock
 
         if s.tracking.appearance_constraint not in ("pose", "position", "none", "auto"):
@@ -58,7 +58,8 @@ class MatchPolicy:
                               f"got {s.tracking.appearance_constraint!r}")
         self.s, self.track, self.min_score = s, track, min_score
         self.verifier, self.ref_frame = verifier, ref_frame
-        self.map_covariances: np.ndarray | None = None  # (N, 6, 6), added to verified constraints (Localizer)
+        # (N, 6, 6) map poses' marginal covariances, added to a verified constraint's (None: not)
+        self.map_covariances = None if map_covariances is None else np.asarray(map_covariances, np.float64)
         self.clock = clock if clock is not None else StageClock()
         r = s.relocalization
         self.cands, self.contra = (deque(maxlen=max(1, 2 * r.consistency_window)) for _ in range(2))  # _Candidate
