@@ -208,8 +208,24 @@ def method_rows(pair: Pair, descriptor: str, d_ref: np.ndarray, d_q: np.ndarray,
                    "fit_seconds": round(fit_s, 2), "match_seconds": round(match_s, 2)}
             if info.trained:
                 row["recipe"] = recipe(rec, augmented if info.augmented else None)
+            if method == "deepseqslam":
+                row["state_diagonal"] = state_diagonal(rec, d_ref, d_q, ds, truth)
             rows.append(row)
     return rows
+
+
+def state_diagonal(rec, d_ref: np.ndarray, d_q: np.ndarray, ds: int, truth) -> dict:
+    """The diagonal match on the per-frame features that DeepSeqSLAM's state holds (its PCA
+    projection, hidden // ds dims a frame, side by side in the state: ``integrator_layout`` slots).
+    What a plain diagonal sum reaches inside the network's own units: where DeepSeqSLAM reaches
+    this but not the diagonal on the full descriptor, the shortfall is the state's size, not the
+    model (a 512-unit state holds ds frames of hidden // ds dims each)."""
+    from loop_closure.diagonal import DiagonalMatch
+
+    dm = DiagonalMatch(ds)
+    dm.fit(rec._features(d_ref))
+    out = evaluate(dm.match_topk(rec._features(d_q), None, k=10), ds, truth)
+    return {"recall_at_1": out["recall_at_1"], "auc": out["auc"], "dims_per_frame": int(rec._features(d_ref[:1]).shape[1])}
 
 
 def traversal_descriptors(t: Traversal, spec: str, cache: Path | None) -> np.ndarray:

@@ -38,6 +38,7 @@ import numpy as np
 from loop_closure.base import PlaceMatch, QueryWindow, ranked_match
 from loop_closure.matching import TopKMatches
 from loop_closure.deepseqslam.motion import DEFAULT_MOTION_SIGMA_M, motion_logits  # noqa: F401 (re-exported)
+from loop_closure.deepseqslam.gains import LINEAR_GAIN, REFERENCE_GAIN
 from loop_closure.deepseqslam.windows import window_shapes
 
 log = logging.getLogger(__name__)
@@ -140,10 +141,13 @@ class DeepSeqSLAM:
             s.imprint = True
         if s.center is None:  # the imprinted matcher compares uncentred cosines; a random start trains on centred inputs
             s.center = not s.imprint
-        if s.integrator_init is None:
-            s.integrator_init = 0.3
         if s.epochs is None:
             s.epochs = 0 if s.imprint else 30
+        if s.integrator_init is None:
+            # linear for the imprinted matcher; the reference gain where the position steps need
+            # tanh or where gradient epochs follow (Adam's steps are sized for its weights; gains.py)
+            linear = s.imprint and s.epochs == 0 and not s.position_gain
+            s.integrator_init = LINEAR_GAIN if linear else REFERENCE_GAIN
         self._search_config()  # validates search / search_params
         self.ds = ds
         self.checkpoint_dir = None if checkpoint_dir is None else str(checkpoint_dir)

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from loop_closure.deepseqslam.gains import REFERENCE_GAIN
 from loop_closure.deepseqslam.model import DeepSeqNet, ModelConfig, soft_cross_entropy
 from loop_closure.deepseqslam.windows import PositionNormalizer, jittered_windows
 
@@ -253,7 +254,10 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
         log.info("resumed from %s at epoch %d", ckdir / "last.pt", start)
     clean = None
     if cfg.imprint and start == 0:
-        clean = imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale)
+        # imprint_scale is stated for the reference gain: in the near-linear start the states scale
+        # with the gain, and the head undoes it (REFERENCE_GAIN)
+        gain = REFERENCE_GAIN / cfg.integrator_init if cfg.integrator_init > 0 else 1.0
+        clean = imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale * gain)
     model = net
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[dev.index] if dev.type == "cuda" else None)

@@ -65,7 +65,8 @@ MAP_STAGES: tuple[StageSpec, ...] = (
                            "session.verification.sigma_m", "session.verification.sigma_deg"), ("frames", "scale", "loops")),
     # place_recognition.positions decides the network's position input: a map trained without it
     # must not be reused silently by a run that asks for it
-    StageSpec("training", 1, ("slam.place_recognition", "slam.training", "session.mapping.augment_copies"), ("frames", "graph")),
+    # v2: the integrator starts linear (loop_closure.deepseqslam.gains): a map's network is refitted
+    StageSpec("training", 2, ("slam.place_recognition", "slam.training", "session.mapping.augment_copies"), ("frames", "graph")),
     StageSpec("save", 2, (), ("frames", "scale", "loops", "graph", "training")),  # v2: T_gt_map over view points
 )
 
