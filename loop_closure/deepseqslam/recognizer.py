@@ -5,7 +5,8 @@ Recipe (measured on every pair of benchmarks/generalization.py; Nordland in benc
 1. descriptors projected on ``whiten`` = hidden // ds principal axes of the reference (not centred:
    ``center``), scaled by variance^(-whiten_power / 2) (1 whitens; 0 for CNN embeddings, see
    ``slam.pipeline.recognition.DEFAULT_PARAMS``), L2-normalised x sqrt(K);
-2. the LSTM starts as a near-linear sequence embedder (``integrator_init``: open gates; the
+2. the LSTM starts as a linear sequence embedder (``integrator_init``: open gates, input gain
+   ``gains.LINEAR_GAIN`` so the cell's tanh stays linear; the
    ``integrator_layout`` "slots" recurrence shifts the state by one frame's units per step), so a
    window's hidden state is its ds projected frames side by side, and the cosine of two windows is
    the diagonal sum of their frames' cosines (no cross terms; ``train.integrator_init``);

@@ -124,7 +124,9 @@ def integrator_init(net: DeepSeqNet, gain: float, seed: int, layout: str = "rota
     the per-unit size a frame has in the rotation layout, which keeps tanh near linear: at the
     full gain 0.3 the oldest frame of a ds = 10 window came out at 0.6 x the newest's norm (two
     tanh per step) and the window scores drifted from the diagonal sum (town seed 1 day -> rain,
-    MobileNet, 51 dims a frame: recall@1 0.13 vs 0.29 for the exact diagonal sum; 0.1: 0.26)."""
+    MobileNet, 51 dims a frame: recall@1 0.13 vs 0.29 for the exact diagonal sum; 0.1: 0.26). The
+    imprinted recognizer now starts at ``gains.LINEAR_GAIN`` (0.01), where the state is the frames
+    side by side within float32 (``gains``)."""
     if layout not in INTEGRATOR_LAYOUTS:
         raise ValueError(f"integrator layout must be one of {INTEGRATOR_LAYOUTS}, got {layout!r}")
     h = net.cfg.hidden
