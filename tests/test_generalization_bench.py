@@ -63,6 +63,13 @@ def test_method_rows_frame_aligned_and_metric(gen):
     assert single[0]["fit_seconds"] == single[1]["fit_seconds"]
     deep = next(r for r in rows if r["method"] == "deepseqslam")
     assert deep["recipe"]["hidden"] > 0 and deep["recipe"]["epochs"] == 0 and deep["recipe"]["augmented_copies"] == 0
+    # the state diagonal: the diagonal over the features the state holds, hidden // ds dims a frame
+    # (here all but one of the reference's 32 fit); an easy pair for it too. (It differs from the
+    # network at the route's first ds - 1 places, which the diagonal averages over fewer frames.)
+    for r in (x for x in rows if x["method"] == "deepseqslam"):
+        sd = r["state_diagonal"]
+        assert sd["dims_per_frame"] == min(r["recipe"]["hidden"] // r["ds"], min(n, d) - 1)
+        assert 0.0 <= sd["auc"] <= sd["recall_at_1"] <= 1.0 and sd["recall_at_1"] > 0.7
     assert next(r for r in rows if r["method"] == "diagonal")["recall_at_1"] > 0.9  # an easy pair
 
     # the same traversal with poses: queries beyond the reference route have no truth and drop out
