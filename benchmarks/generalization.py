@@ -222,10 +222,11 @@ def state_diagonal(rec, d_ref: np.ndarray, d_q: np.ndarray, ds: int, truth) -> d
     model (a 512-unit state holds ds frames of hidden // ds dims each)."""
     from loop_closure.diagonal import DiagonalMatch
 
+    f_ref = rec._features(d_ref)
     dm = DiagonalMatch(ds)
-    dm.fit(rec._features(d_ref))
+    dm.fit(f_ref)
     out = evaluate(dm.match_topk(rec._features(d_q), None, k=10), ds, truth)
-    return {"recall_at_1": out["recall_at_1"], "auc": out["auc"], "dims_per_frame": int(rec._features(d_ref[:1]).shape[1])}
+    return {"recall_at_1": out["recall_at_1"], "auc": out["auc"], "dims_per_frame": int(f_ref.shape[1])}
 
 
 def traversal_descriptors(t: Traversal, spec: str, cache: Path | None) -> np.ndarray:

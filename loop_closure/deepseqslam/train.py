@@ -256,10 +256,10 @@ def train(bank: np.ndarray, positions: np.ndarray | None, norm: PositionNormaliz
         log.info("resumed from %s at epoch %d", ckdir / "last.pt", start)
     clean = None
     if cfg.imprint and start == 0:
-        # imprint_scale is stated for the reference gain: in the near-linear start the states scale
-        # with the gain, and the head undoes it (REFERENCE_GAIN)
-        gain = REFERENCE_GAIN / cfg.integrator_init if cfg.integrator_init > 0 else 1.0
-        clean = imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale * gain)
+        # imprint_scale is stated for the reference gain: in the linear start the states scale with
+        # the gain, and the head undoes it (gains.py)
+        undo = REFERENCE_GAIN / cfg.integrator_init if cfg.integrator_init > 0 else 1.0
+        clean = imprint(net, bank, positions, norm, ds, dev, cfg.imprint_scale * undo)
     model = net
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[dev.index] if dev.type == "cuda" else None)

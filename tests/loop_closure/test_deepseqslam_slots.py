@@ -109,3 +109,15 @@ def test_the_imprinted_head_keeps_the_reference_gains_logits():
         tops.append(logits.max(axis=1))
     ratio = tops[0] / tops[1]
     assert ratio.min() >= 1.0 and ratio.max() <= 1.25, (ratio.min(), ratio.max())
+
+
+def test_the_reference_gain_stays_where_tanh_is_meant_or_gradient_epochs_follow():
+    from loop_closure.deepseqslam import DeepSeqSLAM
+    from loop_closure.deepseqslam.gains import LINEAR_GAIN, REFERENCE_GAIN
+
+    assert DeepSeqSLAM(ds=3).settings.integrator_init == LINEAR_GAIN  # the imprinted matcher
+    assert DeepSeqSLAM(ds=3, position_frame="relative").settings.integrator_init == LINEAR_GAIN
+    assert DeepSeqSLAM(ds=3, position_frame="absolute").settings.integrator_init == REFERENCE_GAIN  # position steps
+    assert DeepSeqSLAM(ds=3, epochs=5).settings.integrator_init == REFERENCE_GAIN  # Adam follows
+    assert DeepSeqSLAM(ds=3, imprint=False).settings.integrator_init == REFERENCE_GAIN
+    assert DeepSeqSLAM(ds=3, integrator_init=0.1).settings.integrator_init == 0.1  # stated: kept
