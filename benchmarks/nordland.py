@@ -73,7 +73,7 @@ def run(args) -> list[dict]:
     from dataclasses import astuple
 
     from slam.positions import OdometryNoise, dataset_xy, make_positions
-    from slam.pipeline.recognition import default_augment
+    from slam.pipeline.recognition import default_augment, default_params
     from slam.vpr_run import build_recognizer, reference_augmentation
 
     root = Path(args.data)
@@ -108,7 +108,9 @@ def run(args) -> list[dict]:
                     pq = make_positions(mode, qry, seed=2, odometry_noise=noise)  # another traversal: other noise
                     params = {}
                     if method == "deepseqslam":
-                        params = {**RECIPE, "seed": args.seed}
+                        # the descriptor's defaults first, as slam vpr and generalization.py
+                        # (MobileNet: projected, not whitened)
+                        params = {**default_params(method, spec), **RECIPE, "seed": args.seed}
                         if args.epochs is not None:
                             params["epochs"] = args.epochs
                         params["search"] = search

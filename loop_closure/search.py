@@ -89,8 +89,11 @@ class SearchConfig:
     | hnsw | ivfpq (auto: hnsw up to HNSW_MAX_PLACES places); hnsw_m, ef_search: the graph's links
     a node and search beam (at least candidates); nlist: inverted lists (None: NLIST_PER_SQRT_N
     sqrt(N)); nprobe: lists scanned per query (>= nlist: all); candidates: places rescored
-    exactly per query, at least k (DeepSeqSLAM's confidence is the softmax over them); pq_m: 4-bit
-    codes per place (pq_m / 2 bytes); seed: k-means seed.
+    exactly per query, at least k (DeepSeqSLAM's confidence is the softmax over them and the
+    tail); tail_sample: places outside the candidates scored exactly per query, a fixed uniform
+    sample, to estimate the softmax's denominator beyond them (0: left out, an upper bound;
+    ``loop_closure.deepseqslam.inference``); pq_m: 4-bit codes per place (pq_m / 2 bytes); seed:
+    k-means seed (and the tail sample's).
     """
 
     mode: str = "auto"
@@ -103,6 +106,7 @@ class SearchConfig:
     structure: str = "auto"
     hnsw_m: int = DEFAULT_HNSW_M
     ef_search: int = DEFAULT_EF_SEARCH
+    tail_sample: int = 1024
 
     def __post_init__(self) -> None:
         if self.mode not in SEARCH_MODES:
@@ -112,6 +116,8 @@ class SearchConfig:
         for name in ("min_places", "nprobe", "candidates", "pq_m", "hnsw_m", "ef_search"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ValueError(f"search {name} must be a positive int, got {getattr(self, name)!r}")
+        if not isinstance(self.tail_sample, int) or isinstance(self.tail_sample, bool) or self.tail_sample < 0:
+            raise ValueError(f"search tail_sample must be an int >= 0, got {self.tail_sample!r}")
         if self.nlist is not None and (not isinstance(self.nlist, int) or self.nlist < 1):
             raise ValueError(f"search nlist must be a positive int or None, got {self.nlist!r}")
 

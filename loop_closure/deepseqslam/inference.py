@@ -18,6 +18,13 @@ rows of [W, b] (``loop_closure.search``). Its confidence is the softmax over the
 p_1 (the denominator leaves the other places out), and when the K retrieved are the true top K,
 p_1 >= p^_1 S_K / (S_K + (N - K) exp(l_K)), S_K = sum_{j in K} exp(l_j): equal wherever the
 logits beyond the K-th are far below the best (the imprinted head's are: a cosine x 30).
+They are not when every place is alike to the query: uncentred CNN embeddings projected, not
+whitened, put a common component in every window's cosine (Nordland MobileNet, ds 10: AUC 0.349
+from the candidates alone against 0.316 exact). So the denominator also gets the places beyond the
+candidates, estimated: a fixed uniform sample R of ``tail_sample`` places is scored exactly per
+query (|R| x H, next to the search's own work), and (N - K) x the mean of exp(l_j) over the sampled
+places not retrieved stands for the rest, an unbiased estimate of their sum. The confidence is then
+no longer a bound but an estimate of p_1 (tested within a few per cent on flat logits).
 """
 
 from __future__ import annotations
@@ -102,6 +109,8 @@ class InferenceCache:
         self._stream: WindowStream | None = None
         self._index: InnerProductIndex | None = None
         self._index_key = None
+        self._tail = None  # (key, place ids (m,), W (m, H), b (m,)) of the tail sample
+        self._tail_key = None
 
     def lstm(self) -> PreparedLSTM:
         key = _weights_key(self.net.lstm.parameters())
@@ -127,6 +136,43 @@ class InferenceCache:
         return self._index
 
 
+    def tail_sample(self, cfg: SearchConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(place ids (m,), their head rows (m, H), biases (m,)): a fixed uniform sample of the
+        places (seeded by ``cfg.seed``), copied once per set of head weights; None when off."""
+        n = self.net.cfg.places
+        m = min(cfg.tail_sample, n)
+        if m <= 0:
+            return None
+        key = (_weights_key(self.net.head.parameters()), m, cfg.seed)
+        if self._tail is None or key != self._tail_key:
+            ids = np.sort(np.random.default_rng([cfg.seed, 7]).choice(n, m, replace=False))
+            w = self.net.head.weight.detach().cpu().numpy()[ids]
+            b = self.net.head.bias.detach().cpu().numpy()[ids]
+            self._tail, self._tail_key = (ids, np.ascontiguousarray(w), b), key
+        return self._tail
+
+
+def softmax_with_tail(logits: np.ndarray, idx: np.ndarray, h: np.ndarray, places: int, tail) -> np.ndarray:
+    """Probabilities (B, K) of the K retrieved places (logits (B, K) sorted, ids idx (B, K)) with
+    the softmax's denominator over all ``places``: the retrieved ones exactly, the others
+    estimated from the tail sample (``InferenceCache.tail_sample``; module doc). h: (B, H) states."""
+    if tail is None or logits.shape[1] >= places:
+        return softmax_topk(logits)
+    ids, w, b = tail
+    top = logits[:, :1].astype(np.float64)
+    s_k = np.exp(np.where(np.isfinite(logits), logits - top, -np.inf)).sum(axis=1)
+    lr = (h.astype(np.float32) @ w.T + b).astype(np.float64) - top  # (B, m)
+    out = np.zeros_like(lr)
+    # sampled places that were retrieved are already in s_k
+    fresh = ~(ids[None, :, None] == idx[:, None, :]).any(axis=2)
+    np.exp(lr, out=out, where=fresh)
+    count = fresh.sum(axis=1)
+    tail_sum = np.where(count > 0, out.sum(axis=1) / np.maximum(count, 1) * (places - logits.shape[1]), 0.0)
+    z = logits.astype(np.float64) - top
+    e = np.exp(z, where=np.isfinite(z), out=np.zeros_like(z))
+    return (e / (s_k + tail_sum)[:, None]).astype(np.float32)
+
+
 def softmax_topk(logits: np.ndarray) -> np.ndarray:
     """Softmax over each row's retrieved logits (B, K), float32 (the module doc's p^)."""
     z = logits.astype(np.float64) - logits[:, :1]
@@ -138,8 +184,8 @@ def softmax_topk(logits: np.ndarray) -> np.ndarray:
 def head_search(net: DeepSeqNet, h: torch.Tensor, k: int, motion: torch.Tensor | None, cfg: SearchConfig,
                 cache: InferenceCache) -> tuple[np.ndarray, np.ndarray]:
     """Top-k places of hidden states h (B, H) -> (idx (B, k) int64, probabilities (B, k) float32):
-    exact (``model.head_topk``, softmax over all N) or by the FAISS index (softmax over the
-    ``candidates`` retrieved). With the motion term (B, N) (odometry positions) the search stays
+    exact (``model.head_topk``, softmax over all N) or by the FAISS index (the softmax over the
+    ``candidates`` retrieved and the estimated tail, ``softmax_with_tail``). With the motion term (B, N) (odometry positions) the search stays
     exact: it is not folded into the index (with ``auto`` sigma it scales per query)."""
     if cfg.resolve(net.cfg.places) == "exact" or motion is not None:
         if motion is not None and cfg.mode == "faiss":
@@ -147,5 +193,6 @@ def head_search(net: DeepSeqNet, h: torch.Tensor, k: int, motion: torch.Tensor |
         i, p = head_topk(net, h, k, motion)
         return i.cpu().numpy(), p.cpu().numpy()
     kk = min(max(k, cfg.candidates), net.cfg.places)
-    idx, logits = cache.head_index(cfg).search(h.cpu().numpy(), kk)
-    return idx[:, :k], softmax_topk(logits)[:, :k]
+    hn = h.cpu().numpy()
+    idx, logits = cache.head_index(cfg).search(hn, kk)
+    return idx[:, :k], softmax_with_tail(logits, idx, hn, net.cfg.places, cache.tail_sample(cfg))[:, :k]

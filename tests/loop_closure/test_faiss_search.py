@@ -88,10 +88,11 @@ def test_bias_is_folded_in(structure):
     np.testing.assert_array_equal(InnerProductIndex(w, None, cfg).search(q, 1)[0], unbiased)
 
 
-def _deepseqslam(search: str, structure: str = "auto"):
+def _deepseqslam(search: str, structure: str = "auto", **search_params):
     from loop_closure.deepseqslam import DeepSeqSLAM
 
-    return DeepSeqSLAM(ds=3, hidden=64, whiten=None, seed=0, search=search, search_params={"structure": structure})
+    return DeepSeqSLAM(ds=3, hidden=64, whiten=None, seed=0, search=search,
+                       search_params={"structure": structure, **search_params})
 
 
 @pytest.mark.parametrize("structure", STRUCTURES)
@@ -102,8 +103,12 @@ def test_deepseqslam_faiss_gives_the_exact_top1_and_a_bounded_confidence(structu
     fast.fit(ref)
     te, tf = exact.match_topk(query, k=1), fast.match_topk(query, k=1)
     np.testing.assert_array_equal(tf.idx[:, 0], te.idx[:, 0])
-    # the softmax over the retrieved candidates is never below the softmax over all N places
-    assert np.all(tf.confidence >= te.confidence * (1 - 1e-5))
+    # the softmax over the candidates and the estimated tail: the exact softmax over all N places
+    # (here the tail is small: within 1 %); without the tail, never below it
+    np.testing.assert_allclose(tf.confidence, te.confidence, rtol=0.01)
+    bound = _deepseqslam("faiss", structure, tail_sample=0)
+    bound.fit(ref)
+    assert np.all(bound.match_topk(query, k=1).confidence >= te.confidence * (1 - 1e-5))
     for k in (0, 7, PLACES - 1):
         w = QueryWindow(query[max(0, k - 2):k + 1], None, k)
         assert fast.query(w).ref_idx == exact.query(w).ref_idx == te.idx[k, 0]
@@ -125,6 +130,35 @@ def test_topk_softmax_brackets_the_exact_softmax():
         lower = ph * s_k / (s_k + (500 - k) * np.exp(top[:, k - 1].astype(np.float64) - top[:, 0]))
         assert np.all(ph >= p1 * (1 - 1e-6)) and np.all(p1 >= lower * (1 - 1e-6))
     np.testing.assert_allclose(softmax_topk(top)[:, 0], p1, rtol=1e-5)
+
+
+def test_the_tail_sample_estimates_the_softmax_where_every_place_is_alike():
+    """Flat logits (every place about as like the query: a common component in every cosine):
+    the candidates alone overstate the top-1 probability many times; with the tail sample it is
+    the exact softmax within a few per cent, and exact where every place is retrieved."""
+    from loop_closure.deepseqslam.inference import softmax_topk, softmax_with_tail
+
+    rng = np.random.default_rng(5)
+    n, d, b, k = 5000, 32, 40, 16
+    w = rng.standard_normal((n, d)).astype(np.float32) * 0.05
+    bias = np.zeros(n, np.float32)
+    h = rng.standard_normal((b, d)).astype(np.float32)
+    logits = h @ w.T
+    order = np.argsort(-logits, axis=1)[:, :k]
+    top = np.take_along_axis(logits, order, axis=1)
+    exact = torch.softmax(torch.from_numpy(logits).double(), dim=1).numpy()
+    p1 = np.take_along_axis(exact, order[:, :1], axis=1)[:, 0]
+    ids = np.sort(rng.choice(n, 1024, replace=False))
+    est = softmax_with_tail(top, order, h, n, (ids, w[ids], bias[ids]))[:, 0]
+    assert np.all(softmax_topk(top)[:, 0] > 20 * p1)  # the candidates alone
+    np.testing.assert_allclose(est, p1, rtol=0.05)
+    full = np.argsort(-logits, axis=1)
+    np.testing.assert_allclose(softmax_with_tail(np.take_along_axis(logits, full, axis=1), full, h, n,
+                                                 (ids, w[ids], bias[ids]))[:, 0], p1, rtol=1e-5)
+    with pytest.raises(ValueError, match="tail_sample"):
+        from loop_closure.search import SearchConfig
+
+        SearchConfig(tail_sample=-1)
 
 
 def test_deepseqslam_index_follows_the_head_bias():
