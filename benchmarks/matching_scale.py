@@ -162,12 +162,12 @@ def _flop_budget(rec, frames: int, ds: int) -> dict:
 
 
 def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: int, pca: int | None,
-              exact_sample: int) -> dict:
+              exact_sample: int, tail_sample: int | None = None) -> dict:
     """A FAISS path, its index build and its exact reference in this process -> the JSON record."""
     import numpy as np
 
     if frames > MAX_FIT_FRAMES:
-        return _faiss_search_only(method, frames, dim, threads, seed, exact_sample or 1000)
+        return _faiss_search_only(method, frames, dim, threads, seed, exact_sample or 1000, tail_sample)
     rng = np.random.default_rng(seed)
     ref = rng.standard_normal((frames, dim), dtype=np.float32)
     query = ref + 0.5 * rng.standard_normal((frames, dim), dtype=np.float32)
@@ -178,6 +178,8 @@ def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: i
         from loop_closure.deepseqslam import DeepSeqSLAM
 
         params = {"epochs": 0, "hidden": 512, "search": "faiss"}
+        if tail_sample is not None:
+            params["search_params"] = {"tail_sample": tail_sample}
         rec = DeepSeqSLAM(ds=ds, **params)
         build = lambda: rec._inference().head_index(rec._search_config())  # noqa: E731
         exact = lambda ends: rec._topk(query, None, 1, ends)  # noqa: E731
@@ -217,6 +219,7 @@ def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: i
            "exact_seconds_sample": round(exact_s, 2), "exact_seconds_estimated": round(est, 2),
            "exact_ratio": round(est / seconds, 2)}
     if method == "deepseqslam-faiss":
+        out["tail_sample"] = rec._search_config().tail_sample
         budget = _flop_budget(rec, frames, ds)
         lstm = budget["gflop"] - budget["gflop_head"]
         out.update({"gflop_lstm": round(lstm, 1), "gemm_gflops_measured": budget["gemm_gflops_measured"],
@@ -228,14 +231,15 @@ def collect_exact(rec, query, ends):
     return rec.match_topk(query[ends], None, k=1)
 
 
-def _faiss_search_only(method: str, frames: int, dim: int, threads: int, seed: int, sample: int) -> dict:
+def _faiss_search_only(method: str, frames: int, dim: int, threads: int, seed: int, sample: int,
+                       tail_sample: int | None = None) -> dict:
     """--frames above MAX_FIT_FRAMES: the place search alone over ``frames`` places (module doc)."""
     import numpy as np
 
     from loop_closure.search import SearchConfig, exact_topk
 
     rng = np.random.default_rng(seed)
-    cfg = SearchConfig(mode="faiss")
+    cfg = SearchConfig(mode="faiss", **({} if tail_sample is None else {"tail_sample": tail_sample}))
     s = np.sort(rng.choice(frames, sample, replace=False))
     t0 = time.perf_counter()
     if method == "single-faiss":
@@ -271,7 +275,7 @@ def _faiss_search_only(method: str, frames: int, dim: int, threads: int, seed: i
         cache = InferenceCache(net)
         search = lambda x: head_search(net, torch.from_numpy(x), 1, None, cfg, cache)[0]  # noqa: E731
         build = lambda: cache.head_index(cfg)  # noqa: E731
-        params = {"search": "faiss", "hidden": hidden, "bias": "N(0, 0.1^2)"}
+        params = {"search": "faiss", "hidden": hidden, "bias": "N(0, 0.1^2)", "tail_sample": cfg.tail_sample}
     setup_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     index = build()
@@ -311,13 +315,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exact-sample", type=int, default=None,
                     help=f"FAISS methods: exact search on this many query frames (0: all; default all up to "
                          f"{FULL_ROUTE_FRAMES} frames, else 1000)")
+    ap.add_argument("--tail-sample", type=int, default=None,
+                    help="deepseqslam-faiss: places sampled for the softmax's tail (default: the library's; 0: off)")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         _limit_threads(a.threads)
         if a.child in FAISS_METHODS:
-            rec = run_faiss(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.pca or None, a.exact_sample)
+            rec = run_faiss(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.pca or None, a.exact_sample,
+                            a.tail_sample)
         else:
             rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows,
                           a.pca or None)
@@ -345,6 +352,8 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, __file__, "--child", m, "--frames", str(a.frames), "--dim", str(a.dim), "--ds", str(a.ds),
                "--threads", str(a.threads), "--seed", str(a.seed), "--block-rows", str(a.block_rows),
                "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca), "--exact-sample", str(a.exact_sample)]
+        if a.tail_sample is not None:
+            cmd += ["--tail-sample", str(a.tail_sample)]
         # A fresh process per method: its peak RSS is that method's alone.
         p = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if p.returncode != 0:
