@@ -8,7 +8,8 @@
 # (uncentred CNN embeddings: the mean direction holds most of the norm), so the window state was not
 # the ds frames side by side. The diagonal sum of the very features in the state beat the network
 # that held them (town seed 2 day -> snow, MobileNet, ds 5: R@1 0.300 against 0.253); at 0.01 the
-# two agree (0.296, float32). ``imprint`` scales the head by REFERENCE_GAIN / gain, so the logits
+# state is the ideal concatenation (R@1 0.296, the ideal's; the diagonal's 0.300 differs only at the
+# route's first ds - 1 places, which it averages over fewer frames). ``imprint`` scales the head by REFERENCE_GAIN / gain, so the logits
 # (and the softmax's sharpness that the session's gates were set with) are what the reference gain
 # gives, without the bend.
 REFERENCE_GAIN = 0.3
