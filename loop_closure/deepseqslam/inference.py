@@ -109,7 +109,7 @@ class InferenceCache:
         self._stream: WindowStream | None = None
         self._index: InnerProductIndex | None = None
         self._index_key = None
-        self._tail = None  # (key, place ids (m,), W (m, H), b (m,)) of the tail sample
+        self._tail = None  # (place ids (m,), W (m, H), b (m,)) of the tail sample
         self._tail_key = None
 
     def lstm(self) -> PreparedLSTM:
@@ -135,7 +135,6 @@ class InferenceCache:
             self._index, self._index_key = InnerProductIndex(w, b, cfg), key
         return self._index
 
-
     def tail_sample(self, cfg: SearchConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(place ids (m,), their head rows (m, H), biases (m,)): a fixed uniform sample of the
         places (seeded by ``cfg.seed``), copied once per set of head weights; None when off."""
@@ -159,25 +158,29 @@ def softmax_with_tail(logits: np.ndarray, idx: np.ndarray, h: np.ndarray, places
     if tail is None or logits.shape[1] >= places:
         return softmax_topk(logits)
     ids, w, b = tail
-    top = logits[:, :1].astype(np.float64)
-    s_k = np.exp(np.where(np.isfinite(logits), logits - top, -np.inf)).sum(axis=1)
-    lr = (h.astype(np.float32) @ w.T + b).astype(np.float64) - top  # (B, m)
-    out = np.zeros_like(lr)
-    # sampled places that were retrieved are already in s_k
-    fresh = ~(ids[None, :, None] == idx[:, None, :]).any(axis=2)
-    np.exp(lr, out=out, where=fresh)
+    e = _shifted_exp(logits)
+    lr = (h.astype(np.float32) @ w.T + b).astype(np.float64) - logits[:, :1]  # (B, m)
+    # sampled places that were retrieved are already in the candidates' sum (ids are sorted)
+    pos = np.minimum(np.searchsorted(ids, idx), len(ids) - 1)
+    hit = ids[pos] == idx
+    fresh = np.ones(lr.shape, bool)
+    fresh[np.nonzero(hit)[0], pos[hit]] = False
+    out = np.exp(lr, out=np.zeros_like(lr), where=fresh)
     count = fresh.sum(axis=1)
     tail_sum = np.where(count > 0, out.sum(axis=1) / np.maximum(count, 1) * (places - logits.shape[1]), 0.0)
-    z = logits.astype(np.float64) - top
-    e = np.exp(z, where=np.isfinite(z), out=np.zeros_like(z))
-    return (e / (s_k + tail_sum)[:, None]).astype(np.float32)
+    return (e / (e.sum(axis=1) + tail_sum)[:, None]).astype(np.float32)
 
 
 def softmax_topk(logits: np.ndarray) -> np.ndarray:
     """Softmax over each row's retrieved logits (B, K), float32 (the module doc's p^)."""
-    z = logits.astype(np.float64) - logits[:, :1]
-    e = np.exp(z, where=np.isfinite(z), out=np.zeros_like(z))
+    e = _shifted_exp(logits)
     return (e / e.sum(axis=1, keepdims=True)).astype(np.float32)
+
+
+def _shifted_exp(logits: np.ndarray) -> np.ndarray:
+    """exp(l - l_1) of each row's retrieved logits (B, K), float64; 0 where a logit is -inf."""
+    z = logits.astype(np.float64) - logits[:, :1]
+    return np.exp(z, where=np.isfinite(z), out=np.zeros_like(z))
 
 
 @torch.no_grad()
@@ -185,8 +188,9 @@ def head_search(net: DeepSeqNet, h: torch.Tensor, k: int, motion: torch.Tensor |
                 cache: InferenceCache) -> tuple[np.ndarray, np.ndarray]:
     """Top-k places of hidden states h (B, H) -> (idx (B, k) int64, probabilities (B, k) float32):
     exact (``model.head_topk``, softmax over all N) or by the FAISS index (the softmax over the
-    ``candidates`` retrieved and the estimated tail, ``softmax_with_tail``). With the motion term (B, N) (odometry positions) the search stays
-    exact: it is not folded into the index (with ``auto`` sigma it scales per query)."""
+    ``candidates`` retrieved and the estimated tail, ``softmax_with_tail``). With the motion term
+    (B, N) (odometry positions) the search stays exact: it is not folded into the index (with
+    ``auto`` sigma it scales per query)."""
     if cfg.resolve(net.cfg.places) == "exact" or motion is not None:
         if motion is not None and cfg.mode == "faiss":
             log.debug("motion term: exact place search")

@@ -202,7 +202,7 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
         Path(map_dir), meta["reference"], Path(meta["data_root"]), meta.get("dataset_options") or {},
         poses, D, getattr(data, "thumbnails", None), axes, rec, info,
         None if meta.get("T_gt_map") is None else np.asarray(meta["T_gt_map"], dtype=np.float64),
-        _load_gt(gt_path),
+        _load_optional(gt_path),  # the reference's ground truth per keyframe (evaluation only)
         _load_covariances(Path(map_dir), len(poses)),
     )
 
@@ -214,11 +214,6 @@ def _load_covariances(map_dir: Path, n: int) -> np.ndarray | None:
     if c is not None and (c.shape != (n, 6, 6) or not np.all(np.isfinite(c))):
         raise MapError(f"{path}: expected ({n}, 6, 6) finite covariances, got {c.shape}; rebuild the map with `slam map`")
     return c
-
-
-def _load_gt(path: Path) -> np.ndarray | None:
-    """The reference's ground truth per keyframe (evaluation only), or None."""
-    return _load_optional(path)
 
 
 def _load_optional(path: Path) -> np.ndarray | None:
