@@ -33,6 +33,7 @@ from backend.types import NodeKey
 from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch, QueryWindow
 from slam.pipeline.adapters import planar_positions
+from slam.pipeline.dead_reckoning import DeadReckoning
 from slam.pipeline.metric_scale import OnlineScale
 from slam.pipeline.outputs import PlaceMatchRecord
 from slam.pipeline.reacquire import CANDIDATE_POOL, MatchPolicy
@@ -40,7 +41,7 @@ from slam.pipeline.relocalize import GpsJoin
 from slam.pipeline.settings import EffectiveConfig, fallback_information
 from slam.pipeline.trace import SCORE_ROWS_MAX, FrameOutcome, LoopTrace, stacked_rows
 from slam.pipeline.timing import StageClock
-from slam.pipeline.track import State, Track
+from slam.pipeline.track import ODOMETRY_INFO_FLOOR, State, Track
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +83,7 @@ class Localizer:
         # failed odometry steps in a row; travel and frames since the last accepted match; losses
         self.odo_failures, self.dist_since_accept, self.frames_since_accept, self.losses = 0, 0.0, 0, 0
         self.R_guess = np.eye(3)  # map <- chain rotation of the latest match (window positions while lost)
+        self._last_step: tuple[np.ndarray, np.ndarray] | None = None  # (T, information) of the latest edge
         self.events = self.policy.stats.events  # one chronological log: relocalizations and losses
         self.metric = OnlineScale.for_session(cfg, self.gps)  # a borrowed scale: travel by the map too
         self.policy.map_travel = self.metric is not None
@@ -164,12 +166,17 @@ class Localizer:
         # odometry gaps bridged by accepted place matches are not a loss: the map holds the pose
         n = self.s.loss.after_odometry_failures
         if self.odo_failures >= n and self.frames_since_accept >= n and self.track.state is State.tracking:
-            self._lose(k, f"{self.odo_failures} odometry failures in a row")
+            self._lose(k, f"{self.odo_failures} odometry failures in a row", keep_estimate=True)
         info = np.asarray(odo.information, dtype=np.float64) if odo.ok else np.zeros((6, 6))
         if self.metric is not None:  # a scale-free source: in metres by the session's GPS (a gap until known)
             T, info = self.metric.step(k, T, info) or (T, np.zeros((6, 6)))
         self.dist_since_accept += float(np.linalg.norm(T[:3, 3]))
-        self.track.add_odometry(k, T, info if np.any(info) else fallback_information(self.s, max(1, self.odo_failures)))
+        info = info if np.any(info) else fallback_information(self.s, max(1, self.odo_failures))
+        self.track.add_odometry(k, T, info)
+        self._last_step = (T, info + ODOMETRY_INFO_FLOOR)  # as the graph holds the edge
+        dr = self.track.dead_reckoned
+        if dr is not None and dr.k == k - 1:
+            dr.step(k, *self._last_step)
 
     def _add_gps(self, k: int) -> None:
         """The frame's own fix: a factor of the session, and while lost the evidence ``GpsJoin``
@@ -228,21 +235,45 @@ class Localizer:
             return
         loss = self.s.loss
         if loss.after_rejections is not None and self.policy.rejections >= loss.after_rejections:
+            # the estimate itself was contradicted: nothing of it is kept
             self._lose(k, f"{self.policy.rejections} consistent matches contradict the estimate")
         elif self.dist_since_accept > loss.after_distance_m:
-            self._lose(k, f"{self.dist_since_accept:.0f} m without an accepted place match")
+            self._lose(k, f"{self.dist_since_accept:.0f} m without an accepted place match", keep_estimate=True)
         elif self.track.last_sigma > loss.above_sigma_m:
             # an estimate this unsure is none (and next to the fixed map it makes iSAM2 ill-posed)
-            self._lose(k, f"marginal position sigma {self.track.last_sigma:.0f} m")
+            self._lose(k, f"marginal position sigma {self.track.last_sigma:.0f} m", keep_estimate=True)
 
-    def _lose(self, k: int, why: str) -> None:
+    def _lose(self, k: int, why: str, keep_estimate: bool = False) -> None:
+        """Tracking -> lost at frame k. ``keep_estimate``: the estimate was unsure; unless matches
+        contradicted it since the last accepted one, it goes on by dead reckoning
+        (``Track.dead_reckoned``) and gates the relocalization."""
         log.info("frame %d: tracking lost (%s)", k, why)
         self.events.append(f"frame {k}: lost ({why})")
         self.losses += 1
         self.dist_since_accept = 0.0
         self.odo_failures = 0
+        # an estimate that self-consistent matches contradicted since the last accepted one is
+        # suspect (scattered contradictions are aliasing: Nordland has them before every loss)
+        keep = keep_estimate and self.s.loss.keep_estimate and self.policy.rejections == 0
+        dr = self._dead_reckoning(k) if keep else None
         self.track.new_session()
+        self.track.dead_reckoned = dr
         self.policy.reset()
+
+    def _dead_reckoning(self, k: int) -> DeadReckoning | None:
+        """The estimate from the last updated frame (k - 1; frame k's node may not be in the
+        graph's estimate yet), stepped to the chain's latest frame."""
+        t, k0 = self.track, k - 1
+        if k0 < 0 or not t.in_session(k0):
+            return None
+        try:
+            pose, cov = t.predicted(k0), t.graph.marginal_covariance(NodeKey(t.session, k0))
+        except (KeyError, RuntimeError, BackendError):
+            return None
+        dr = DeadReckoning(k0, pose, cov, t.local[k0], t.axes, t.up_world)
+        if len(t.local) > k and self._last_step is not None:
+            dr.step(k, *self._last_step)
+        return dr
 
 
 class SessionLoop:

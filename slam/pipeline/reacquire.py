@@ -185,29 +185,85 @@ class MatchPolicy:
         if verified is not None:
             T_v = t.map_poses[m.ref_idx] @ np.linalg.inv(verified) @ np.linalg.inv(t.local[k])
             self.vanchors.append((k, T_v))
-        if fit is not None:
-            T_anchor, how = fit.T_map_session, f"{fit.n} consistent matches, fit rms {fit.rms_m:.2f} m"
-            if T_v is not None:
-                D = np.linalg.inv(T_anchor) @ T_v
-                if np.linalg.norm(D[:3, 3]) < self.s.tracking.gate_m and np.degrees(rotation_angle(D)) < VERIFIED_REFINES_FIT_DEG:
-                    T_anchor = T_v  # the verified pose is finer than the fit of place positions
-        elif (T_geo := geometric_anchor(list(self.vanchors), k, G, r.consistency_m, r.geometric_agreement_deg)) is not None:
-            T_anchor, how = T_geo, f"{G} verified matches with agreeing anchors"
-        else:
-            best = self._verified_anchor() if Wv > 0 else None
-            if best is None:
-                return Decision(reason="lost: waiting for consistent matches")
-            T_anchor, how = best[0], f"a verified match and {best[1]} agreeing matches"
+        proposals = self._anchor_proposals(k, fit, T_v)
+        T_anchor = how = None
+        refusal = None  # (offset, gate) of the first anchor the dead-reckoned estimate refused
+        for T, why in proposals:
+            if (off := self._dead_reckoning_offset(k, T)) is None:
+                T_anchor, how = T, why
+                break
+            refusal = refusal or off
+        if T_anchor is None and refusal is not None:
+            T_anchor, how = self._refused(k, *refusal, fit, T_v)
+            if T_anchor is None:
+                return Decision(reason=f"lost: anchor {refusal[0]:.0f} m from the dead-reckoned estimate "
+                                       f"(gate {refusal[1]:.0f} m)")
+        if T_anchor is None:
+            return Decision(reason="lost: waiting for consistent matches")
         t.anchor(T_anchor)
         self.stats.relocalizations += 1
         self.stats.events.append(f"frame {k}: relocalized (session {t.session}, {how})")
         log.info("frame %d: relocalized in session %d (%s)", k, t.session, how)
         for c in self._support(T_anchor, list(self.cands)[:-1]):
             self._add_constraint(c.k, c.ref, None, c.score)  # only the matches the anchor explains
-        self._add_constraint(k, m.ref_idx, verified, m.score)
+        if refusal is None or self._support(T_anchor, [self.cands[-1]]):  # not a match of a refused run
+            self._add_constraint(k, m.ref_idx, verified, m.score)
         self.cands.clear()
         self.vanchors.clear()
         return Decision(True, verified is not None, "relocalized", how)
+
+    def _anchor_proposals(self, k: int, fit, T_v: np.ndarray | None):
+        """The anchors the evidence implies, best first (lazily: the first one accepted ends it):
+        the consistent fit (refined by an agreeing verified pose), ``geometric_relocalization``
+        verified matches, a verified match with its agreeing matches; while a dead-reckoned estimate
+        refuses them, the fit of the candidates a refused fit does not explain."""
+        r = self.s.relocalization
+        if fit is not None:
+            T_anchor = fit.T_map_session
+            if T_v is not None:
+                D = np.linalg.inv(T_anchor) @ T_v
+                if np.linalg.norm(D[:3, 3]) < self.s.tracking.gate_m and np.degrees(rotation_angle(D)) < VERIFIED_REFINES_FIT_DEG:
+                    T_anchor = T_v  # the verified pose is finer than the fit of place positions
+            yield T_anchor, f"{fit.n} consistent matches, fit rms {fit.rms_m:.2f} m"
+        G = r.geometric_relocalization
+        if (T_geo := geometric_anchor(list(self.vanchors), k, G, r.consistency_m, r.geometric_agreement_deg)) is not None:
+            yield T_geo, f"{G} verified matches with agreeing anchors"
+        if r.consistency_window_verified > 0 and (best := self._verified_anchor()) is not None:
+            yield best[0], f"a verified match and {best[1]} agreeing matches"
+        if fit is not None and self.track.dead_reckoned is not None:
+            explained = {c.k for c in self._support(fit.T_map_session, self.cands)}
+            rest = self._consistent([c for c in self.cands if c.k not in explained])
+            if rest is not None:
+                yield rest.T_map_session, f"{rest.n} consistent matches beside a refused run, fit rms {rest.rms_m:.2f} m"
+
+    def _dead_reckoning_offset(self, k: int, T_anchor: np.ndarray) -> tuple[float, float] | None:
+        """Lost after an unsure estimate: (offset, gate) when the anchor puts frame k farther from
+        the dead-reckoned estimate than the gate max(gate_m, gate_sigmas x its sigma) (the tracking
+        gate, with the odometry's grown uncertainty); None when it is within (or there is none)."""
+        t, tr = self.track, self.s.tracking
+        dr = t.dead_reckoned
+        if dr is None or dr.k != k:
+            return None
+        d, gate = dr.offset_m(T_anchor @ t.local[k], t.local[k]), max(tr.gate_m, tr.gate_sigmas * dr.sigma_m)
+        return None if d <= gate else (d, gate)
+
+    def _refused(self, k: int, d: float, gate: float, fit, T_v) -> tuple[np.ndarray | None, str | None]:
+        """Every anchor of frame k was refused: counted; after ``loss.after_rejections`` refused
+        frames the estimate is dropped and the best anchor stands (as tracking is lost after as many
+        contradicting matches). (T_anchor, how), or (None, None) while the estimate holds."""
+        t = self.track
+        dr = t.dead_reckoned
+        dr.refusals += 1
+        self.stats.refused_by_dead_reckoning += 1
+        n = self.s.loss.after_rejections
+        if n is not None and dr.refusals >= n:
+            t.dead_reckoned = None
+            self.stats.events.append(f"frame {k}: the dead-reckoned estimate dropped ({dr.refusals} anchors refused)")
+            return next(self._anchor_proposals(k, fit, T_v), (None, None))
+        if dr.refusals == 1:
+            self.stats.events.append(f"frame {k}: relocalization refused ({d:.0f} m from the dead-reckoned "
+                                     f"estimate, gate {gate:.0f} m)")
+        return None, None
 
     # ------------------------------------------------------------------ tracking
     def _track_match(self, k: int, m: PlaceMatch, frame) -> Decision:

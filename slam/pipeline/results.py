@@ -177,6 +177,7 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, fr
     m["tracking_losses"] = st["losses"]
     m["map_tracking_constraints"] = st["map_tracked"]
     m["verified_alternatives"] = st["verified_alternatives"]  # lost: next-best places that verified
+    m["relocalizations_refused_by_dead_reckoning"] = st.get("refused_by_dead_reckoning", 0)
     m["events"] = st["events"][:50]
     if query_gt is not None and smap.T_gt_map is not None:
         ev.gt_map = inverse(smap.T_gt_map) @ query_gt

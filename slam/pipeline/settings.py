@@ -137,6 +137,10 @@ class LossParams:
     after_rejections: int | None = 15  # consecutive self-consistent matches the estimate contradicts (None: never)
     after_distance_m: float | None = None  # travelled without any accepted constraint -> lost
     above_sigma_m: float | None = None  # marginal position sigma above this -> lost
+    # lost by an unsure estimate (not by contradicting matches): carry it on by the odometry and its
+    # covariance (slam.pipeline.dead_reckoning) and refuse relocalizations outside max(gate_m,
+    # gate_sigmas x its sigma), until after_rejections refused anchors outweigh it
+    keep_estimate: bool = True
     # The edge of a failed odometry step (the source's constant-velocity guess). Explicit sigmas
     # give the n-th failed step in a row n x these; left None, the step's sigma follows the
     # reference's measured gap errors (fallback_gap_*: the accumulated error bound after n guesses,

@@ -83,4 +83,5 @@ class PolicyStats:
     map_tracked: int = 0  # verified constraints on the map place nearest to the estimate
     verified_alternatives: int = 0  # lost: next-best places that verified where the top-1 did not
     relocalizations: int = 0
+    refused_by_dead_reckoning: int = 0  # lost: anchors outside the dead-reckoned estimate's gate
     events: list[str] = field(default_factory=list)

@@ -63,6 +63,8 @@ class Track:
         self.up_body = body_up(self.map_poses, axes)
         self.last_sigma = 0.0  # the latest finite marginal position sigma (m)
         self.last_sigma_deg = 0.0  # ... and heading sigma (deg)
+        # while lost after an unsure (not a contradicted) estimate: ``dead_reckoning.DeadReckoning``
+        self.dead_reckoned = None
 
     # ------------------------------------------------------------------ reading
     def in_session(self, k: int) -> bool:
@@ -82,6 +84,7 @@ class Track:
         self.graph.add_session_anchor(self.session)
         self.state = State.lost
         self.last_sigma = self.last_sigma_deg = 0.0
+        self.dead_reckoned = None
 
     def add_first(self) -> None:
         self.local.append(np.eye(4))
@@ -119,6 +122,7 @@ class Track:
             prior_info = information_from_sigmas(r.anchor_prior_rot_sigma_rad, r.anchor_prior_trans_sigma_m)
         self.graph.anchor_session(self.session, T_map_chain @ self.session_origin, prior_info)
         self.state = State.tracking
+        self.dead_reckoned = None
 
     def add_constraint(self, k: int, r: int, T_q_r: np.ndarray, info: np.ndarray, score: float) -> bool:
         """A place constraint frame k -> map place r; False when the backend's gate rejects it."""

@@ -264,6 +264,8 @@ def test_a_query_that_jumps_is_lost_and_relocalizes_again():
     assert before and max(before) == JUMP - 1  # localized up to the jump
     lost_at = next(k for k in range(JUMP, n) if states[k][0] is not State.tracking)
     assert lost_at - JUMP <= 20  # measured: 14 (8 contradicting matches after the window agrees)
+    # lost by contradiction: the old estimate is not carried on to gate the relocalization
+    assert loc.stats.refused_by_dead_reckoning == 0 and not any("refused" in e for e in loc.events)
     # wrong claims only between the jump and the loss (nothing tells the session sooner)
     wrong = [k for k, ok in zip(claimed, claimed_ok) if not ok]
     assert all(JUMP <= k < lost_at for k in wrong), wrong
