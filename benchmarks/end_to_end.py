@@ -34,6 +34,7 @@ sys.path.insert(0, str(REPO))
 KEYS = ("ate_rmse_m", "ate_rmse_odometry_only_m", "reloc_recall", "reloc_precision", "pr_auc",
         "time_to_first_reloc_frames", "frames", "seconds", "fps", "map_seconds", "total_seconds",
         "place_recognition", "odometry", "descriptor", "ds", "position_input", "relocalizations", "tracking_losses",
+        "relocalizations_refused_by_dead_reckoning",
         "map_tracking_constraints", "verified_matches", "odometry_failed_share", "odometry_warning")
 CONDITIONS = ("night", "snow", "rain")
 SOURCES = ("stereo", "mono", "rgbd", "kiss-icp", "gps")
