@@ -200,11 +200,14 @@ def imprint(net: DeepSeqNet, bank: np.ndarray, positions: np.ndarray | None, nor
     starts as a nearest-template matcher over window embeddings, which generalises across
     conditions far better than a classifier fitted to one example per place; training refines it.
     Returns the clean copy's window states (N, H) (``train_accuracy`` of an untrained imprint)."""
+    from loop_closure.deepseqslam.model import prepare_lstm
+
     n = bank.shape[1]
     acc = torch.zeros(n, net.cfg.hidden, device=dev)
     clean = torch.empty(n, net.cfg.hidden, device=dev)
+    prep = prepare_lstm(net)  # the weights are the same for every copy (2048 units: 0.25 s a preparation)
     for copy in range(bank.shape[0]):
-        for a, _, h in window_state_blocks(net, bank[copy], positions, norm, ds, dev):
+        for a, _, h in window_state_blocks(net, bank[copy], positions, norm, ds, dev, prep=prep):
             acc[a:a + len(h)] += torch.nn.functional.normalize(h, dim=1)
             if copy == 0:
                 clean[a:a + len(h)] = h

@@ -32,9 +32,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         },
         "descriptor": {"params": {"width": 128, "height": 96, "patch": 8}},  # the night needs the finer thumbnail
         "place_recognition": {"method": "deepseqslam", "positions": "none"},  # positions add nothing here
-        # the library's recipe (slots, imprinted), sized up: at ds 10 each frame of a window keeps
-        # hidden // ds = 204 dims of the 12,288-dim thumbnail (512 units: 51; place PR-AUC 0.543 vs 0.743)
-        "training": {"params": {"hidden": 2048}},
     },
     # Nordland: 3,576 places of 64x32 frames, ~240 m apart (docs/presets.md).
     "nordland": {

@@ -22,11 +22,19 @@ DEFAULT_AUGMENT = {"patchnorm": 8}
 # (town seed 0 night the exception); pixel descriptors (patchnorm) gain from whitening wherever the
 # condition changes.
 DEFAULT_PARAMS = {"deepseqslam": {"onnx": {"whiten_power": 0.0}, "torchvision": {"whiten_power": 0.0}}}
+# Keywords of every descriptor. DeepSeqSLAM's state: the imprinted network holds the ds frames of a
+# window side by side, hidden // ds dims each, so the state's size caps what a window can tell
+# apart. The paper's 512 units keep 51 dims a frame at ds 10 (of MobileNet's 1024, patchnorm's
+# 2048); 2048 units keep 204. Measured (benchmarks/generalization.py, 66 rows): R@1 at or above
+# single-frame and the diagonal on 61 rows with 2048 against 39 with 512, and on every untuned
+# town row; the 512-unit model (the paper's) stays one keyword away (hidden: 512).
+METHOD_PARAMS = {"deepseqslam": {"hidden": 2048}}
 
 
 def default_params(method: str, descriptor: str) -> dict[str, Any]:
-    """Recognizer keywords that follow from the descriptor (e.g. no whitening of CNN embeddings)."""
-    return dict(DEFAULT_PARAMS.get(method, {}).get(descriptor.partition(":")[0], {}))
+    """Recognizer keywords of the library's recipe: the method's (``METHOD_PARAMS``), then those
+    that follow from the descriptor (e.g. no whitening of CNN embeddings)."""
+    return {**METHOD_PARAMS.get(method, {}), **DEFAULT_PARAMS.get(method, {}).get(descriptor.partition(":")[0], {})}
 
 
 def default_augment(descriptor: str) -> int:

@@ -38,7 +38,7 @@ def test_a_session_without_preset_fits_the_recipe_of_slam_vpr():
     vpr = DeepSeqSLAM(ds=cfg.slam.place_recognition.ds, position_frame=position_frame(cfg.slam.place_recognition.positions),
                       **default_params("deepseqslam", cfg.slam.descriptor.name))
     assert rec.settings.epochs == vpr.settings.epochs == 0 and rec.settings.imprint
-    assert rec.settings.hidden == vpr.settings.hidden == 512 and rec.settings.whiten == vpr.settings.whiten
+    assert rec.settings.hidden == vpr.settings.hidden == 2048 and rec.settings.whiten == vpr.settings.whiten  # the recipe's state
     assert default_augment(cfg.slam.descriptor.name) == 8  # patchnorm, as slam vpr's default
     onnx = load_session_config(None, {"descriptor": {"name": "onnx:model.onnx"}})
     assert deepseqslam_kwargs(onnx)["whiten_power"] == 0.0  # a CNN embedding is compared as it is

@@ -39,12 +39,12 @@ def session(tmp_path_factory):
     trav = write_robotcar_moving(root / "data" / "robotcar", day_frames=DAY_FRAMES)
     cfg = root / "cfg.yaml"
     # No session.* keys. The recognizer is pinned to the recipe these bounds were measured with
-    # (10 gradient epochs, rotation layout, centred, 64 dims; no augmented copies): this test is
+    # (512 units, 10 gradient epochs, rotation layout, centred, 64 dims; no augmented copies): this test is
     # about the RobotCar formats end to end. The default imprinted recipe on this traversal: place
     # PR-AUC 0.74 (0.36 pinned), but a consistently shifted run of matches relocalizes it 31 m off
     # at frame 7 (reloc recall / precision 0.66 / 0.80 at 8.5 m / 10 deg): README, issue 13.
     cfg.write_text(f"output: {{root: {root / 'results'}}}\ntraining: {{epochs: 10}}\n"
-                   "place_recognition: {params: {integrator_layout: rotation, center: true, whiten: 64}}\n"
+                   "place_recognition: {params: {hidden: 512, integrator_layout: rotation, center: true, whiten: 64}}\n"
                    "session: {mapping: {augment_copies: 0}}\n")
     out = root / "out"
     rc = main(["run", "--sequence", "robotcar-night", "--data-root", str(root / "data"), "--output", str(out),
