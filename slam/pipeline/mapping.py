@@ -44,6 +44,15 @@ log = logging.getLogger(__name__)
 
 MAP_META = "session_map.json"
 
+def recipe_defaults(cfg) -> dict:
+    """The recognizer's defaults for the configured method and descriptor (``default_params``,
+    ``default_augment``): the training stage depends on them, and no config field holds them."""
+    from slam.pipeline.recognition import default_augment, default_params
+
+    return {"params": default_params(cfg.slam.place_recognition.method, cfg.slam.descriptor.name),
+            "augment": default_augment(cfg.slam.descriptor.name)}
+
+
 # The stages and what each reads (the fingerprints come from this, see stages.StageSpec). A stage
 # whose code changes its products for the same inputs bumps its version.
 MAP_STAGES: tuple[StageSpec, ...] = (
@@ -66,7 +75,9 @@ MAP_STAGES: tuple[StageSpec, ...] = (
     # place_recognition.positions decides the network's position input: a map trained without it
     # must not be reused silently by a run that asks for it
     # v2: the integrator starts linear (loop_closure.deepseqslam.gains): a map's network is refitted
-    StageSpec("training", 2, ("slam.place_recognition", "slam.training", "session.mapping.augment_copies"), ("frames", "graph")),
+    # the library's recipe defaults too (derived): a release that changes them (2048 units) refits
+    StageSpec("training", 2, ("slam.place_recognition", "slam.training", "session.mapping.augment_copies"), ("frames", "graph"),
+              derived=recipe_defaults),
     StageSpec("save", 2, (), ("frames", "scale", "loops", "graph", "training")),  # v2: T_gt_map over view points
 )
 

@@ -69,13 +69,16 @@ class StageSpec:
     ``reads``: dotted paths into the EffectiveConfig (``"session.verification.enabled"``, ``"slam.backend"`` for
     a whole section), read after the map's scale is resolved (so derived gates count); ``after``:
     the stages whose products it consumes (their fingerprints chain in); ``version``: bump when
-    the stage's code changes what it produces for the same inputs.
+    the stage's code changes what it produces for the same inputs; ``derived``: cfg -> what the
+    stage also depends on that no config field holds (the library's defaults for the configured
+    method, which a release may change), hashed with the fields.
     """
 
     name: str
     version: int
     reads: tuple[str, ...] = ()
     after: tuple[str, ...] = ()
+    derived: Callable[[Any], Any] | None = None
 
 
 def read_field(cfg: Any, path: str) -> Any:
@@ -94,8 +97,10 @@ def stage_fingerprints(specs: tuple[StageSpec, ...], cfg: Any, inputs: Any) -> d
         missing = [a for a in s.after if a not in out]
         if missing:
             raise ValueError(f"stage {s.name!r} comes after {missing}, which are not declared before it")
-        out[s.name] = fingerprint(s.name, s.version, inputs, {f: read_field(cfg, f) for f in s.reads},
-                                  [out[a] for a in s.after])
+        fields = {f: read_field(cfg, f) for f in s.reads}
+        if s.derived is not None:
+            fields["derived"] = s.derived(cfg)
+        out[s.name] = fingerprint(s.name, s.version, inputs, fields, [out[a] for a in s.after])
     return out
 
 

@@ -99,3 +99,16 @@ def test_inputs_and_versions_chain_through(cfg):
 def test_a_stage_after_an_undeclared_one_is_an_error(cfg):
     with pytest.raises(ValueError, match="not declared before"):
         stage_fingerprints((StageSpec("b", 1, (), ("a",)), StageSpec("a", 1)), cfg, INPUTS)
+
+
+def test_a_changed_library_default_refits_the_network(cfg, monkeypatch):
+    """The recognizer's defaults live in the library, not in the config (``METHOD_PARAMS``): a
+    release that changes them must refit a saved map's network, not reuse the old one silently."""
+    from slam.pipeline import recognition
+
+    base = stage_fingerprints(MAP_STAGES, cfg, INPUTS)
+    monkeypatch.setitem(recognition.METHOD_PARAMS, "deepseqslam", {"hidden": 512})
+    fp = stage_fingerprints(MAP_STAGES, cfg, INPUTS)
+    assert {n for n in base if fp[n] != base[n]} == {"training", "save"}
+    monkeypatch.setitem(recognition.DEFAULT_AUGMENT, "patchnorm", 3)
+    assert stage_fingerprints(MAP_STAGES, cfg, INPUTS)["training"] not in (base["training"], fp["training"])
