@@ -229,10 +229,37 @@ def state_diagonal(rec, d_ref: np.ndarray, d_q: np.ndarray, ds: int, truth) -> d
     return {"recall_at_1": out["recall_at_1"], "auc": out["auc"], "dims_per_frame": int(f_ref.shape[1])}
 
 
-def traversal_descriptors(t: Traversal, spec: str, cache: Path | None) -> np.ndarray:
+class FrameMemo:
+    """The images of the last ``keep`` traversals, rendered (or read) once in this process: the
+    town's day reference serves three pairs and two descriptors, and the augmented copies read it
+    again (rendering a town traversal takes ~20 s; the cold grid rendered each day reference nine
+    times). Lazy: a descriptor found in the disk cache renders nothing."""
+
+    def __init__(self, keep: int = 2) -> None:
+        from collections import OrderedDict
+
+        self.keep, self._frames = keep, OrderedDict()
+
+    def image_fn(self, t: Traversal) -> Callable[[int], np.ndarray]:
+        if t.key not in self._frames:
+            self._frames[t.key] = {}
+            while len(self._frames) > self.keep:
+                self._frames.popitem(last=False)
+        self._frames.move_to_end(t.key)
+        frames = self._frames[t.key]
+
+        def image(i: int) -> np.ndarray:
+            if i not in frames:
+                frames[i] = t.image(i)
+            return frames[i]
+
+        return image
+
+
+def traversal_descriptors(t: Traversal, spec: str, cache: Path | None, memo: FrameMemo | None = None) -> np.ndarray:
     from loop_closure.descriptors import compute_descriptors, create_descriptor
 
-    return compute_descriptors(create_descriptor(spec), t.image, t.n, cache, t.key)
+    return compute_descriptors(create_descriptor(spec), t.image if memo is None else memo.image_fn(t), t.n, cache, t.key)
 
 
 def pairs(args) -> list[Pair]:
@@ -256,16 +283,19 @@ def run(args) -> list[dict]:
     from slam.pipeline.recognition import default_augment
 
     cache = None if args.no_cache else Path(args.cache)
+    memo = FrameMemo()  # the reference and the query of the current pair
     rows = []
     for pair in pairs(args):
         for spec in args.descriptors:
             kind = "patchnorm" if spec == "patchnorm" else "mobilenet_onnx"
             t0 = time.perf_counter()
-            d_ref, d_q = traversal_descriptors(pair.reference, spec, cache), traversal_descriptors(pair.query, spec, cache)
+            d_ref = traversal_descriptors(pair.reference, spec, cache, memo)
+            d_q = traversal_descriptors(pair.query, spec, cache, memo)
             copies = default_augment(spec) if any(recognizer_info(m).augmented for m in args.methods) else 0
             aug = None
             if copies:  # what slam vpr feeds DeepSeqSLAM with this descriptor (vpr_run.reference_augmentation)
-                images = [pair.reference.image(i) for i in range(pair.reference.n)]
+                image = memo.image_fn(pair.reference)
+                images = [image(i) for i in range(pair.reference.n)]
                 aug = augmented_descriptors(create_descriptor(spec), images, copies, args.seed)
             desc_s = time.perf_counter() - t0
             for row in method_rows(pair, kind, d_ref, d_q, aug, args.methods, args.ds, args.seed, spec):

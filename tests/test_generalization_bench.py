@@ -80,3 +80,23 @@ def test_method_rows_frame_aligned_and_metric(gen):
     rows = gen.method_rows(metric, "patchnorm", ref, qry, None, ("diagonal",), (3,))
     assert rows[0]["queries_evaluated"] == n - 5 and rows[0]["tolerance"] == {"metres": 13.0, "degrees": 30.0}
     assert rows[0]["tuned_on"] is False
+
+
+def test_the_frame_memo_renders_a_shared_reference_once(gen):
+    """The day reference of three pairs and two descriptors is rendered once in the process (the
+    cold grid rendered it nine times); the memo keeps the last two traversals."""
+    calls = []
+
+    def traversal(key):
+        return gen.Traversal(key, 4, lambda i: calls.append((key, i)) or np.full((2, 2), i, np.uint8))
+
+    memo = gen.FrameMemo(keep=2)
+    day, night, snow = traversal("day"), traversal("night"), traversal("snow")
+    for query in (night, snow):
+        for _ in range(2):  # two descriptors
+            for t in (day, query, day):  # reference, query, the augmented copies' reference
+                image = memo.image_fn(t)
+                assert [int(image(i)[0, 0]) for i in range(4)] == [0, 1, 2, 3]
+    assert sorted(calls) == sorted([(k, i) for k in ("day", "night", "snow") for i in range(4)])
+    memo.image_fn(night)  # night was evicted (day and snow were used last): rendered again
+    assert memo.image_fn(night)(0) is not None and calls.count(("night", 0)) == 2
