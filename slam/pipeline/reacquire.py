@@ -185,19 +185,18 @@ class MatchPolicy:
         if verified is not None:
             T_v = t.map_poses[m.ref_idx] @ np.linalg.inv(verified) @ np.linalg.inv(t.local[k])
             self.vanchors.append((k, T_v))
-        proposals = self._anchor_proposals(k, fit, T_v)
         T_anchor = how = None
-        refusal = None  # (offset, gate) of the first anchor the dead-reckoned estimate refused
-        for T, why in proposals:
+        refusal = None  # (offset, gate, T, how) of the first anchor the dead-reckoned estimate refused
+        for T, why in self._anchor_proposals(k, fit, T_v):
             if (off := self._dead_reckoning_offset(k, T)) is None:
                 T_anchor, how = T, why
                 break
-            refusal = refusal or off
+            refusal = refusal or (*off, T, why)
         if T_anchor is None and refusal is not None:
-            T_anchor, how = self._refused(k, *refusal, fit, T_v)
-            if T_anchor is None:
+            if not self._refused(k, *refusal[:2]):
                 return Decision(reason=f"lost: anchor {refusal[0]:.0f} m from the dead-reckoned estimate "
                                        f"(gate {refusal[1]:.0f} m)")
+            T_anchor, how = refusal[2:]  # the estimate was dropped: the best anchor stands
         if T_anchor is None:
             return Decision(reason="lost: waiting for consistent matches")
         t.anchor(T_anchor)
@@ -247,10 +246,10 @@ class MatchPolicy:
         d, gate = dr.offset_m(T_anchor @ t.local[k], t.local[k]), max(tr.gate_m, tr.gate_sigmas * dr.sigma_m)
         return None if d <= gate else (d, gate)
 
-    def _refused(self, k: int, d: float, gate: float, fit, T_v) -> tuple[np.ndarray | None, str | None]:
+    def _refused(self, k: int, d: float, gate: float) -> bool:
         """Every anchor of frame k was refused: counted; after ``loss.after_rejections`` refused
-        frames the estimate is dropped and the best anchor stands (as tracking is lost after as many
-        contradicting matches). (T_anchor, how), or (None, None) while the estimate holds."""
+        frames the estimate is dropped (as tracking is lost after as many contradicting matches):
+        True, the best anchor then stands; False while the estimate holds."""
         t = self.track
         dr = t.dead_reckoned
         dr.refusals += 1
@@ -259,11 +258,11 @@ class MatchPolicy:
         if n is not None and dr.refusals >= n:
             t.dead_reckoned = None
             self.stats.events.append(f"frame {k}: the dead-reckoned estimate dropped ({dr.refusals} anchors refused)")
-            return next(self._anchor_proposals(k, fit, T_v), (None, None))
+            return True
         if dr.refusals == 1:
             self.stats.events.append(f"frame {k}: relocalization refused ({d:.0f} m from the dead-reckoned "
                                      f"estimate, gate {gate:.0f} m)")
-        return None, None
+        return False
 
     # ------------------------------------------------------------------ tracking
     def _track_match(self, k: int, m: PlaceMatch, frame) -> Decision:
