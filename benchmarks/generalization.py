@@ -1,7 +1,8 @@
 """One place-recognition recipe on data it was not tuned on: every method, two descriptors, ds 3/5/10.
 
-    python benchmarks/generalization.py --json            # the full grid (~15 min on 2 cores)
-    python benchmarks/generalization.py --json --quick    # a subset for development (~3 min)
+    python benchmarks/generalization.py --json            # the full grid (16 min cold on 2 cores)
+    python benchmarks/generalization.py --json --quick    # a subset for development (~4 min)
+    python benchmarks/generalization.py --json --jobs 1   # in one process (22 min cold)
 
 Pairs (reference -> query): Nordland summer -> winter (3576 frames); the generated town's day map
 against its night, snow and rain, towns of seeds 0, 1, 2 (left camera at 256x192, every frame);
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -256,27 +258,45 @@ class FrameMemo:
         return image
 
 
-def traversal_descriptors(t: Traversal, spec: str, cache: Path | None, memo: FrameMemo | None = None) -> np.ndarray:
+def traversal_descriptors(t: Traversal, spec: str, cache: Path | None, memo: FrameMemo | None = None,
+                          threads: int = 0) -> np.ndarray:
+    """threads: the ONNX runtime's threads (0: its default, every core; a grid worker uses 1)."""
     from loop_closure.descriptors import compute_descriptors, create_descriptor
 
-    return compute_descriptors(create_descriptor(spec), t.image if memo is None else memo.image_fn(t), t.n, cache, t.key)
+    desc = create_descriptor(spec, **({"threads": threads} if threads and spec.startswith("onnx:") else {}))
+    return compute_descriptors(desc, t.image if memo is None else memo.image_fn(t), t.n, cache, t.key)
 
 
-def pairs(args) -> list[Pair]:
-    root = Path(args.data)
+def jobs_of(args) -> list[tuple]:
+    """The grid's independent jobs, longest first (the measured cold grid: Nordland ~7 min, a town
+    seed's three pairs ~4 min, 7-Scenes ~3 min): the pairs that share a reference stay in one job,
+    so that its frames are rendered once (``FrameMemo``)."""
     out = []
     if "nordland" in args.datasets:
-        out.append(nordland_pair(root, 600 if args.quick else None))
+        out.append(("nordland",))
     if "town" in args.datasets:
-        for seed in ((0,) if args.quick else TOWN_SEEDS):
-            for cond in (("night",) if args.quick else TOWN_CONDITIONS):
-                out.append(town_pair(seed, cond, 200 if args.quick else None))
+        out += [("town", seed) for seed in ((0,) if args.quick else TOWN_SEEDS)]
     if "7scenes" in args.datasets:
-        out.append(seven_scenes_pair(root))
+        out.append(("7scenes",))
     return out
 
 
-def run(args) -> list[dict]:
+def job_pairs(args, job: tuple) -> list[Pair]:
+    root = Path(args.data)
+    if job[0] == "nordland":
+        return [nordland_pair(root, 600 if args.quick else None)]
+    if job[0] == "town":
+        return [town_pair(job[1], cond, 200 if args.quick else None)
+                for cond in (("night",) if args.quick else TOWN_CONDITIONS)]
+    return [seven_scenes_pair(root)]
+
+
+def pairs(args) -> list[Pair]:
+    return [p for job in jobs_of(args) for p in job_pairs(args, job)]
+
+
+def run_job(args, job: tuple, threads: int = 0, emit: Callable[[dict], None] | None = None) -> list[dict]:
+    """Every row of one job's pairs; emit(row) as each is made."""
     from loop_closure.deepseqslam.augment import augmented_descriptors
     from loop_closure.descriptors import create_descriptor
     from loop_closure.registry import recognizer_info
@@ -285,23 +305,57 @@ def run(args) -> list[dict]:
     cache = None if args.no_cache else Path(args.cache)
     memo = FrameMemo()  # the reference and the query of the current pair
     rows = []
-    for pair in pairs(args):
+    for pair in job_pairs(args, job):
         for spec in args.descriptors:
             kind = "patchnorm" if spec == "patchnorm" else "mobilenet_onnx"
             t0 = time.perf_counter()
-            d_ref = traversal_descriptors(pair.reference, spec, cache, memo)
-            d_q = traversal_descriptors(pair.query, spec, cache, memo)
+            d_ref = traversal_descriptors(pair.reference, spec, cache, memo, threads)
+            d_q = traversal_descriptors(pair.query, spec, cache, memo, threads)
             copies = default_augment(spec) if any(recognizer_info(m).augmented for m in args.methods) else 0
             aug = None
             if copies:  # what slam vpr feeds DeepSeqSLAM with this descriptor (vpr_run.reference_augmentation)
                 image = memo.image_fn(pair.reference)
                 images = [image(i) for i in range(pair.reference.n)]
-                aug = augmented_descriptors(create_descriptor(spec), images, copies, args.seed)
+                desc = create_descriptor(spec, **({"threads": threads} if threads and spec.startswith("onnx:") else {}))
+                aug = augmented_descriptors(desc, images, copies, args.seed)
             desc_s = time.perf_counter() - t0
             for row in method_rows(pair, kind, d_ref, d_q, aug, args.methods, args.ds, args.seed, spec):
                 row["descriptor_seconds"] = round(desc_s, 1)
                 rows.append(row)
-                print(json.dumps(row) if args.json else _line(row), flush=True)
+                if emit is not None:
+                    emit(row)
+    return rows
+
+
+def _worker(args, job: tuple) -> list[dict]:
+    import torch
+
+    torch.set_num_threads(1)
+    return run_job(args, job, threads=1)
+
+
+def _emit(args) -> Callable[[dict], None]:
+    return lambda row: print(json.dumps(row) if args.json else _line(row), flush=True)
+
+
+def run(args) -> list[dict]:
+    """The grid; with ``args.jobs`` > 1 its jobs run in that many processes of one thread each (the
+    grid is single-threaded work: 2 processes on 2 cores take ~0.55x the time of one), rows
+    printed as each job ends."""
+    jobs = jobs_of(args)
+    if args.jobs <= 1 or len(jobs) <= 1:
+        return [r for job in jobs for r in run_job(args, job, emit=_emit(args))]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    rows, emit = [], _emit(args)
+    # spawn: a forked child would inherit torch's and onnxruntime's thread pools mid-state
+    with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
+        futures = [ex.submit(_worker, args, job) for job in jobs]
+        for f in as_completed(futures):
+            for row in f.result():
+                rows.append(row)
+                emit(row)
     return rows
 
 
@@ -325,6 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=str(default_cache_dir() / "descriptors"),
                     help="descriptor cache ($SLAM_CACHE/descriptors, else ~/.cache/deepseqslam/descriptors)")
     ap.add_argument("--no-cache", action="store_true")
+    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                    help="processes, one thread each (default: 2, or 1 on one core)")
     args = ap.parse_args(argv)
     bad = [m for m in args.methods if m not in METHODS]
     if bad:

@@ -100,3 +100,14 @@ def test_the_frame_memo_renders_a_shared_reference_once(gen):
     assert sorted(calls) == sorted([(k, i) for k in ("day", "night", "snow") for i in range(4)])
     memo.image_fn(night)  # night was evicted (day and snow were used last): rendered again
     assert memo.image_fn(night)(0) is not None and calls.count(("night", 0)) == 2
+
+
+def test_the_grid_jobs_keep_a_shared_reference_in_one_process(gen):
+    """--jobs: the pairs of one town seed (one day reference) are one job, so the frame memo still
+    renders that reference once; the longest job (Nordland) starts first."""
+    from argparse import Namespace
+
+    full = Namespace(datasets=["nordland", "town", "7scenes"], quick=False)
+    assert gen.jobs_of(full) == [("nordland",), ("town", 0), ("town", 1), ("town", 2), ("7scenes",)]
+    assert gen.jobs_of(Namespace(datasets=["town"], quick=True)) == [("town", 0)]
+    assert gen.main(["--jobs", "0", "--datasets", "nordland", "--data", "/nonexistent"]) == 2  # data checked first
