@@ -60,7 +60,7 @@ def _peak_rss_mb() -> float:
 
 
 def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int, seqslam_metric: str,
-            block_rows: int, pca: int | None) -> dict:
+            block_rows: int, pca: int | None, hidden: int = 512) -> dict:
     """Fit + match_topk of one method in this process -> the JSON record."""
     import numpy as np
 
@@ -95,7 +95,7 @@ def run_one(method: str, frames: int, dim: int, ds: int, threads: int, seed: int
         torch.set_num_threads(threads)
         from loop_closure.deepseqslam import DeepSeqSLAM
 
-        params = {"epochs": 0, "hidden": 512}
+        params = {"epochs": 0, "hidden": hidden}
         rec = DeepSeqSLAM(ds=ds, **params)
     else:
         raise ValueError(f"unknown method {method!r}")
@@ -162,7 +162,7 @@ def _flop_budget(rec, frames: int, ds: int) -> dict:
 
 
 def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: int, pca: int | None,
-              exact_sample: int, tail_sample: int | None = None) -> dict:
+              exact_sample: int, tail_sample: int | None = None, hidden: int = 512) -> dict:
     """A FAISS path, its index build and its exact reference in this process -> the JSON record."""
     import numpy as np
 
@@ -177,7 +177,7 @@ def run_faiss(method: str, frames: int, dim: int, ds: int, threads: int, seed: i
         torch.set_num_threads(threads)
         from loop_closure.deepseqslam import DeepSeqSLAM
 
-        params = {"epochs": 0, "hidden": 512, "search": "faiss"}
+        params = {"epochs": 0, "hidden": hidden, "search": "faiss"}
         if tail_sample is not None:
             params["search_params"] = {"tail_sample": tail_sample}
         rec = DeepSeqSLAM(ds=ds, **params)
@@ -317,17 +317,25 @@ def main(argv: list[str] | None = None) -> int:
                          f"{FULL_ROUTE_FRAMES} frames, else 1000)")
     ap.add_argument("--tail-sample", type=int, default=None,
                     help="deepseqslam-faiss: places sampled for the softmax's tail (default: the library's; 0: off)")
+    ap.add_argument("--hidden", type=int, default=None,
+                    help="DeepSeqSLAM's units (default: the library's recipe, slam.pipeline.recognition.METHOD_PARAMS; "
+                         "512: the paper's); the search-only run above 100,000 places keeps its 512-d head")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.hidden is None:
+        sys.path.insert(0, str(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+        from slam.pipeline.recognition import METHOD_PARAMS
+
+        a.hidden = int(METHOD_PARAMS["deepseqslam"]["hidden"])
     if a.child:
         _limit_threads(a.threads)
         if a.child in FAISS_METHODS:
             rec = run_faiss(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.pca or None, a.exact_sample,
-                            a.tail_sample)
+                            a.tail_sample, a.hidden)
         else:
             rec = run_one(a.child, a.frames, a.dim, a.ds, a.threads, a.seed, a.seqslam_metric, a.block_rows,
-                          a.pca or None)
+                          a.pca or None, a.hidden)
         print(json.dumps(rec), flush=True)
         return 0
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
@@ -351,7 +359,8 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         cmd = [sys.executable, __file__, "--child", m, "--frames", str(a.frames), "--dim", str(a.dim), "--ds", str(a.ds),
                "--threads", str(a.threads), "--seed", str(a.seed), "--block-rows", str(a.block_rows),
-               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca), "--exact-sample", str(a.exact_sample)]
+               "--seqslam-metric", a.seqslam_metric, "--pca", str(a.pca), "--exact-sample", str(a.exact_sample),
+               "--hidden", str(a.hidden)]
         if a.tail_sample is not None:
             cmd += ["--tail-sample", str(a.tail_sample)]
         # A fresh process per method: its peak RSS is that method's alone.
