@@ -58,9 +58,14 @@ def reference_for(query: str, map_ref: str | None) -> str:
     raise ConfigError(f"sequence {query!r} has no default reference map: give one with --map REF")
 
 
-# frames the odometry may run ahead of the localizer (session.parallel_localizer): enough to ride
-# over one frame's long verification, few enough that the outcomes (viewer, progress) stay live
-PIPELINE_FRAMES = 2
+# frames the odometry may run ahead of the localizer (session.parallel_localizer). Verifications
+# come in bursts (a stretch of unmatched frames each verified against the map, ~110 ms apiece):
+# 16 frames ride over them. Warm default session, paired runs, one after the other: 2 frames
+# 53.4 / 51.6 s (the loop waited 6.9 / 6.7 s for the localizer), 16 frames 45.9 / 47.0 s
+# (1.7 / 1.8 s), 48 frames 45.8 s; identical metrics (the decisions are in frame order either way).
+# With the live viewer on, its outcomes stay within PIPELINE_FRAMES_LIVE frames of the odometry.
+PIPELINE_FRAMES = 16
+PIPELINE_FRAMES_LIVE = 2
 
 
 @contextmanager
@@ -162,7 +167,7 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
                             log.debug("frame %d (read ahead of the stop): %s", k, exc)
                             break
                         raise
-                    if not finish(PIPELINE_FRAMES):
+                    if not finish(PIPELINE_FRAMES if watch is None else PIPELINE_FRAMES_LIVE):
                         break
                 else:
                     finish(0)
