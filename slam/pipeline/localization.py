@@ -175,8 +175,14 @@ class Localizer:
         self.track.add_odometry(k, T, info)
         self._last_step = (T, info + ODOMETRY_INFO_FLOOR)  # as the graph holds the edge
         dr = self.track.dead_reckoned
-        if dr is not None and dr.k == k - 1:
-            dr.step(k, *self._last_step)
+        if dr is not None:
+            if dr.k == k - 1:
+                dr.step(k, *self._last_step)
+            else:  # frames come in order: never expected; said, not hidden (the gate it kept is gone)
+                self.track.dead_reckoned = None
+                msg = f"frame {k}: the dead-reckoned estimate dropped (it was at frame {dr.k}, not {k - 1})"
+                self.events.append(msg)
+                log.warning(msg)
 
     def _add_gps(self, k: int) -> None:
         """The frame's own fix: a factor of the session, and while lost the evidence ``GpsJoin``

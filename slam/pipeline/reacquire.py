@@ -241,7 +241,13 @@ class MatchPolicy:
         gate, with the odometry's grown uncertainty); None when it is within (or there is none)."""
         t, tr = self.track, self.s.tracking
         dr = t.dead_reckoned
-        if dr is None or dr.k != k:
+        if dr is None:
+            return None
+        if dr.k != k:  # it is stepped with every frame's odometry: never expected; said, not hidden
+            t.dead_reckoned = None
+            msg = f"frame {k}: the dead-reckoned estimate dropped (it was at frame {dr.k})"
+            self.stats.events.append(msg)
+            log.warning(msg)
             return None
         d, gate = dr.offset_m(T_anchor @ t.local[k], t.local[k]), max(tr.gate_m, tr.gate_sigmas * dr.sigma_m)
         return None if d <= gate else (d, gate)

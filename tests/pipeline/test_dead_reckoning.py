@@ -72,7 +72,7 @@ class OutageThenAliased:
         return PlaceMatch(k, (true + OFFSET) % len(self.ref) if k in WRONG else true, 0.99)
 
 
-def _session(loss: dict, n=240):
+def _session(loss: dict, n=240, corrupt_at=None):
     rng = np.random.default_rng(7)
     ref, gt = route(n, 3.0), route(n, 3.0, lateral=1.0)
     cfg = load_session_config(None, {"session": {"loss": {"after_distance_m": 30.0, **loss}}})
@@ -85,6 +85,8 @@ def _session(loss: dict, n=240):
             rel = inverse(gt[k - 1]) @ gt[k] @ from_rotvec([0, 0, rng.normal(0, 0.002)], rng.normal(0, 0.02, 3))
             odo = OdometryStep(rel, info, True)
         out = loc.step(k, float(k), odo, np.zeros(4, np.float32), _Frame(k))
+        if corrupt_at is not None and k == corrupt_at and loc.track.dead_reckoned is not None:
+            loc.track.dead_reckoned.k -= 3  # a broken invariant: the estimate is not at this frame
         if out.state is State.tracking and out.claimed and np.linalg.norm(out.pose[:3, 3] - gt[k, :3, 3]) > 5.0:
             wrong.append(k)
     return loc, wrong
@@ -116,3 +118,14 @@ def test_refused_anchors_outweigh_the_estimate_after_loss_after_rejections():
     assert loc.stats.refused_by_dead_reckoning == 3
     assert any("dead-reckoned estimate dropped (3 anchors refused)" in e for e in loc.events), loc.events
     assert wrong  # here the matches were the wrong ones
+
+
+def test_an_estimate_out_of_step_with_the_frames_is_dropped_and_said():
+    """The estimate is stepped with each frame's odometry; one that is not at the frame before (a
+    broken invariant) gates nothing and says so in the events (and the log), not silently."""
+    loc, _ = _session({})
+    lost = next(int(e.split()[1].rstrip(":")) for e in loc.events if "lost (" in e)
+    broken, _ = _session({}, corrupt_at=lost + 1)
+    assert any(f"frame {lost + 2}: the dead-reckoned estimate dropped (it was at frame {lost - 2}, not {lost + 1})" in e
+               for e in broken.events), broken.events
+    assert broken.stats.refused_by_dead_reckoning == 0 and loc.stats.refused_by_dead_reckoning >= 1
