@@ -348,14 +348,22 @@ def run(args) -> list[dict]:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    rows, emit = [], _emit(args)
+    rows, emit, failed = [], _emit(args), []
     # spawn: a forked child would inherit torch's and onnxruntime's thread pools mid-state
     with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
-        futures = [ex.submit(_worker, args, job) for job in jobs]
+        futures = {ex.submit(_worker, args, job): job for job in jobs}
         for f in as_completed(futures):
-            for row in f.result():
+            try:
+                done = f.result()
+            except Exception as exc:  # noqa: BLE001 - the other jobs' rows are still printed
+                failed.append(f"{futures[f]}: {type(exc).__name__}: {exc}")
+                continue
+            for row in done:
                 rows.append(row)
                 emit(row)
+    if failed:
+        raise RuntimeError(f"{len(failed)} of {len(jobs)} grid jobs failed (the others' rows are printed above): "
+                           + "; ".join(failed))
     return rows
 
 
