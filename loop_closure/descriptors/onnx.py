@@ -78,11 +78,26 @@ class OnnxDescriptor:
         d = out_shape[-1] if out_shape and isinstance(out_shape[-1], int) else None
         self.dim = int(d) if d else int(self.compute(np.zeros((self.height, self.width, 3), np.uint8)).shape[0])
 
+    def _digest(self) -> str:
+        """sha256 (16 hex) of the model file, hashed again only when its size or mtime changes. The
+        cache key holds the content, not the mtime: a copied or re-mounted model (the same bytes at a
+        new mtime) keeps its cached descriptors, and a changed one at the same mtime does not."""
+        import hashlib
+
+        st = self.path.stat()
+        stamp = (st.st_size, st.st_mtime_ns)
+        if getattr(self, "_digest_of", None) != stamp:
+            h = hashlib.sha256()
+            with open(self.path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            self._digest_of, self._sha256 = stamp, h.hexdigest()[:16]
+        return self._sha256
+
     @property
     def config(self) -> dict:
-        st = self.path.stat()
         return {
-            "name": "onnx", "file": str(self.path.resolve()), "size": st.st_size, "mtime": int(st.st_mtime),
+            "name": "onnx", "file": str(self.path.resolve()), "sha256": self._digest(),
             "width": self.width, "height": self.height, "scale": self.scale, "mean": self.mean.tolist(),
             "std": self.std.tolist(), "channel_order": self.channel_order, "layout": self.layout,
             "input": self.input_name, "output": self.output_name, "normalize": self.normalize,

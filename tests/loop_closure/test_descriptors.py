@@ -197,3 +197,26 @@ def test_netvlad_loads_user_weights(tmp_path):
     torch.save({"other": torch.zeros(1)}, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="missing"):
         NetVLAD.from_checkpoint(tmp_path / "bad.pt", 4, 8)
+
+
+def test_onnx_cache_key_is_the_models_content_not_its_mtime(tmp_path):
+    """A re-mounted or copied model (the same bytes at a new mtime) keeps its cached descriptors;
+    changed bytes at the same mtime do not."""
+    import os
+    import shutil
+
+    src = shared_path("models", "mobilenet_v1_imagenet_embedding.onnx")
+    model = tmp_path / "m.onnx"
+    shutil.copyfile(src, model)
+    d = create_descriptor(f"onnx:{model}", threads=1)
+    before = d.config
+    os.utime(model, (1_000_000_000, 1_000_000_000))  # touched: same bytes
+    assert d.config == before and create_descriptor(f"onnx:{model}", threads=1).config == before
+    st = model.stat()
+    with open(model, "r+b") as f:  # one byte of the file changed, size and mtime restored
+        f.seek(st.st_size - 1)
+        last = f.read(1)
+        f.seek(st.st_size - 1)
+        f.write(bytes([last[0] ^ 1]))
+    os.utime(model, ns=(st.st_atime_ns, st.st_mtime_ns + 1))
+    assert d.config["sha256"] != before["sha256"]
