@@ -126,7 +126,9 @@ def test_slam_run_logs_every_stage_and_status_lines(tmp_path):
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n"
                    f"session: {{dataset_options: {{frames: {FRAMES}, width: 128, height: 96}}}}\n")
-    env = {**os.environ, "MPLBACKEND": "Agg", P.INTERVAL_ENV: "0.5"}
+    # 0.05 s: the 30-frame localize stage took 0.4 s on a quiet day (a 0.5 s interval saw no status
+    # line of it); at 0.05 s it still gets one at ~300 fps
+    env = {**os.environ, "MPLBACKEND": "Agg", P.INTERVAL_ENV: "0.05"}
     err_file, out_file = tmp_path / "stderr.txt", tmp_path / "stdout.txt"
     with open(err_file, "w") as err, open(out_file, "w") as out:
         r = subprocess.run([sys.executable, "-m", "slam.cli", "run", "--config", str(cfg), "--output",
