@@ -229,9 +229,9 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     metrics: dict[str, Any] = {}
     m = None
     if correct is not None:
-        m = place_metrics(correct, top.confidence, tol)
+        m = place_metrics(correct, top.confidence, tol, has_truth=truth.has_truth(opts.max_distance_m))
         metrics.update(m.to_json())
-        metrics.update({"auc_convention": "recall = correct accepted / all queries",
+        metrics.update({"auc_convention": "recall = correct accepted / queries with a true reference",
                         "average_precision_convention": "sklearn average_precision_score over top-1 matches"})
         if truth.table is not None:  # the file decided, not a frame tolerance
             metrics.update(tolerance_frames=None, queries_without_truth=truth.table.queries_without_truth())

@@ -38,6 +38,17 @@ class VprTruth:
     def available(self) -> bool:
         return self.label != NO_TRUTH
 
+    def has_truth(self, max_distance_m: float | None) -> np.ndarray:
+        """(M,) bool: the queries that have a true reference to find (the recalls' denominator)."""
+        if self.table is not None:
+            return self.table.hard.any(axis=1)
+        if max_distance_m is not None and self.rxy is not None and self.qxy is not None:
+            from slam.evaluation.place import gt_index_from_positions
+
+            near = gt_index_from_positions(self.qxy, self.rxy)
+            return np.linalg.norm(self.rxy[near] - self.qxy, axis=1) <= max_distance_m
+        return np.asarray(self.gt_idx) >= 0
+
     def correct(self, ref_idx: np.ndarray, tolerance: int, max_distance_m: float | None) -> np.ndarray | None:
         """ref_idx: (M, k) matches -> (M, k) bool, or None without truth."""
         from slam.evaluation.place import correct_by_distance, correct_by_frames

@@ -57,6 +57,7 @@ class PlaceMetrics:
     tolerance_frames: int
     frames: int
     correct: int
+    queries_with_truth: int | None = None  # the recalls' denominator (None: every query)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -147,12 +148,17 @@ def precision_at_100_recall(confidence: np.ndarray, correct: np.ndarray) -> floa
     return float(corr[accepted].sum() / accepted.sum())
 
 
-def place_metrics(correct_topk: np.ndarray, confidence: np.ndarray, tolerance: int) -> PlaceMetrics:
+def place_metrics(correct_topk: np.ndarray, confidence: np.ndarray, tolerance: int,
+                  has_truth: np.ndarray | None = None) -> PlaceMetrics:
     """All metrics from the correctness of each query's top-k matches.
 
     correct_topk: (M, k) bool, column 0 = the top-1 match (k >= 1; recall@5/10 are None when k is
       smaller); confidence: (M,) confidence of each query's top-1 match, higher = more confident;
-    tolerance: the frame (or metre) tolerance that decided correctness, recorded in the result.
+    tolerance: the frame (or metre) tolerance that decided correctness, recorded in the result;
+    has_truth: (M,) bool, the queries that have a true reference at all (None: every query). The
+      recalls (and the AUC's recall axis) count only those, as in the VPR tutorial's evaluation
+      (Schubert et al. 2023: recall over the queries with a ground-truth match); the matches of
+      the others stay in the precision as wrong ones.
     """
     from sklearn.metrics import average_precision_score
 
@@ -164,7 +170,17 @@ def place_metrics(correct_topk: np.ndarray, confidence: np.ndarray, tolerance: i
     m = len(top1)
     if m == 0:
         raise ValueError("no queries to evaluate")
-    recalls = {n: (float(c[:, :n].any(axis=1).mean()) if c.shape[1] >= n else None) for n in RECALL_NS}
+    if has_truth is None:
+        n_true = m
+    else:
+        has = np.asarray(has_truth, dtype=bool).ravel()
+        if has.shape != (m,):
+            raise ValueError(f"has_truth: expected ({m},) for {m} queries, got {has.shape}")
+        if (c.any(axis=1) & ~has).any():
+            raise ValueError("a query without a true reference has a correct match")
+        n_true = int(has.sum())
+    recalls = {n: ((float(c[:, :n].any(axis=1).sum() / n_true) if n_true else 0.0) if c.shape[1] >= n else None)
+               for n in RECALL_NS}
     if top1.any():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -172,7 +188,7 @@ def place_metrics(correct_topk: np.ndarray, confidence: np.ndarray, tolerance: i
     else:
         ap = 0.0
     return PlaceMetrics(
-        auc=auc_all_queries(conf, top1),
+        auc=auc_all_queries(conf, top1, n_queries=n_true) if n_true else 0.0,
         average_precision=ap,
         recall_at_1=float(recalls[1]),
         recall_at_5=recalls[5],
@@ -181,6 +197,7 @@ def place_metrics(correct_topk: np.ndarray, confidence: np.ndarray, tolerance: i
         tolerance_frames=int(tolerance),
         frames=m,
         correct=int(top1.sum()),
+        queries_with_truth=None if has_truth is None else n_true,
     )
 
 

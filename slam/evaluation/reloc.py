@@ -4,9 +4,13 @@ A frame is *correctly relocalized* when the pose the system reported for it (at 
 map frame) lies within a translation radius and a rotation radius of its ground truth. Over all
 frames of the session:
 
-- ``reloc_recall``    = correct frames / all frames (a frame the system does not claim counts as
-  a miss, so time spent lost lowers the recall);
-- ``reloc_precision`` = correct frames / frames the system claims localized;
+- ``reloc_recall``    = correct frames / frames with ground truth (a frame the system does not
+  claim counts as a miss, so time spent lost lowers the recall);
+- ``reloc_precision`` = correct frames / frames with ground truth the system claims localized (a
+  claim without a reported pose is a wrong claim);
+
+Frames without ground truth (NaN poses, e.g. an INS gap) cannot be judged: they are left out of
+both denominators (``frames_with_ground_truth``), not counted as misses.
 - ``time_to_first_reloc_frames`` = index of the first frame that is claimed and correct (None if
   never).
 
@@ -48,7 +52,7 @@ class RelocMetrics:
     """Relocalization figures; ``to_json`` gives the public metrics.json keys."""
 
     frames: int
-    claimed: int
+    claimed: int  # claimed frames that have ground truth (the precision's denominator)
     reloc_recall: float
     reloc_precision: float
     time_to_first_reloc_frames: int | None
@@ -56,6 +60,7 @@ class RelocMetrics:
     trans_errors_m: np.ndarray = field(repr=False)  # (N,) per-frame translation error (nan: no pose)
     rot_errors_deg: np.ndarray = field(repr=False)  # (N,) per-frame rotation error
     radii: list[RadiusResult] = field(default_factory=list)
+    frames_with_ground_truth: int = -1  # the recall's denominator (-1: not given, = frames)
 
     def to_json(self) -> dict:
         out: dict = {
@@ -64,6 +69,7 @@ class RelocMetrics:
             "time_to_first_reloc_frames": self.time_to_first_reloc_frames,
             "time_to_first_claim_frames": self.time_to_first_claim_frames,
             "reloc_claimed_frames": self.claimed,
+            "reloc_frames_with_ground_truth": self.frames_with_ground_truth if self.frames_with_ground_truth >= 0 else self.frames,
             "reloc_radius": f"{self.radii[0].trans_m:g} m / {self.radii[0].rot_deg:g} deg",
         }
         out["reloc_at_radius"] = {r.key: {k: v for k, v in asdict(r).items()} for r in self.radii}
@@ -85,10 +91,11 @@ def pose_errors(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return t, r
 
 
-def _radius(claimed: np.ndarray, t: np.ndarray, r: np.ndarray, tm: float, rd: float) -> RadiusResult:
+def _radius(claimed: np.ndarray, t: np.ndarray, r: np.ndarray, tm: float, rd: float, n: int) -> RadiusResult:
+    """claimed: the claims on frames with ground truth; n: the frames with ground truth."""
     with np.errstate(invalid="ignore"):
         ok = claimed & (t <= tm) & (r <= rd)
-    n, c = len(claimed), int(ok.sum())
+    c = int(ok.sum())
     first = int(np.argmax(ok)) if ok.any() else None
     return RadiusResult(tm, rd, c, c / n if n else 0.0, c / int(claimed.sum()) if claimed.any() else 0.0, first)
 
@@ -104,16 +111,21 @@ def evaluate_relocalization(
 
     est_poses: (N, 4, 4) the pose reported for each frame in the map frame (NaN where none).
     claimed: (N,) bool, whether the system claimed to be localized at that frame.
-    gt_poses: (N, 4, 4) ground truth of each frame, expressed in the map frame.
+    gt_poses: (N, 4, 4) ground truth of each frame, expressed in the map frame (NaN where none:
+      such a frame is not judged).
     """
     claimed = np.asarray(claimed, dtype=bool).reshape(-1)
     if len(claimed) != len(est_poses):
         raise EvaluationError(f"{len(claimed)} claim flags for {len(est_poses)} poses")
     t, r = pose_errors(est_poses, gt_poses)
-    claimed = claimed & np.isfinite(t)
-    main = _radius(claimed, t, r, *radius)
-    radii = [main] + [_radius(claimed, t, r, tm, rd) for tm, rd in other_radii if (tm, rd) != tuple(radius)]
-    first_claim = int(np.argmax(claimed)) if claimed.any() else None
+    gt = np.asarray(gt_poses, dtype=np.float64)
+    has_gt = np.all(np.isfinite(gt.reshape(len(gt), -1)), axis=1)
+    first_claim = int(np.argmax(claimed)) if claimed.any() else None  # the system's claim, judged or not
+    # A claim without a pose has NaN errors: in the precision's denominator, never correct.
+    claimed = claimed & has_gt
+    n = int(has_gt.sum())
+    main = _radius(claimed, t, r, *radius, n)
+    radii = [main] + [_radius(claimed, t, r, tm, rd, n) for tm, rd in other_radii if (tm, rd) != tuple(radius)]
     return RelocMetrics(
         frames=len(claimed),
         claimed=int(claimed.sum()),
@@ -124,4 +136,5 @@ def evaluate_relocalization(
         trans_errors_m=t,
         rot_errors_deg=r,
         radii=radii,
+        frames_with_ground_truth=n,
     )

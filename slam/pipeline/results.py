@@ -95,6 +95,8 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
     out: dict[str, Any] = {}
     if truth is not None:  # a place-truth file (slam.evaluation.ground_truth.PlaceTruth), cropped to the frames
         correct = truth.soft[qidx, ref_idx] & truth.hard.any(axis=1)[qidx]
+        judged = np.ones(len(recs), bool)
+        n_true = int(truth.hard[:frames].any(axis=1).sum())
         dist = np.full(len(recs), np.nan)
         ev.gt_ref_idx = truth.first_hard()
         out["place_tolerance"] = f"ground-truth file {truth.label}"
@@ -103,6 +105,8 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
         tol = tolerance_frames(int(getattr(smap.recognizer, "ds", cfg.slam.place_recognition.ds)))
         gt_idx = np.where(qidx < len(smap.poses), qidx, -1)
         correct = correct_by_frames(ref_idx, gt_idx, tol)
+        judged = np.ones(len(recs), bool)
+        n_true = int(min(frames, len(smap.poses)))  # a query frame beyond the map has no true place
         ev.gt_ref_idx = np.where(np.arange(frames) < len(smap.poses), np.arange(frames), -1)
         out["place_tolerance"] = f"+-{tol} frames (frame-aligned traversals)"
         dist = np.full(len(recs), np.nan)
@@ -112,26 +116,41 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
         qpos = query_gt[qidx, :3, 3]
         rpos = smap.gt_poses[:, :3, 3]
         dist = np.linalg.norm(rpos[ref_idx] - qpos, axis=1)
+        tol_m = cfg.session.evaluation.place_tolerance_m
+        # A match where either frame lacks ground truth cannot be judged: out of the curve and the
+        # precision, not counted wrong (an INS gap is no recognition error).
+        judged = np.isfinite(dist)
         with np.errstate(invalid="ignore"):
-            correct = dist <= cfg.session.evaluation.place_tolerance_m  # NaN (no ground truth): not correct
+            correct = dist <= tol_m
         rok = np.isfinite(rpos).all(axis=1)
         qok = np.isfinite(query_gt[:frames, :3, 3]).all(axis=1)
         ev.gt_ref_idx = np.full(frames, -1)
+        n_true = 0
         if rok.any() and qok.any():
-            ev.gt_ref_idx[qok] = np.nonzero(rok)[0][gt_index_from_positions(query_gt[:frames][qok, :3, 3], rpos[rok])]
+            qp = query_gt[:frames][qok, :3, 3]
+            near = np.nonzero(rok)[0][gt_index_from_positions(qp, rpos[rok])]
+            ev.gt_ref_idx[qok] = near
+            # The recall counts the query frames that have a map place within the tolerance (the
+            # VPR convention, Schubert et al. 2023: a query the map never saw has nothing to find).
+            n_true = int((np.linalg.norm(rpos[near] - qp, axis=1) <= tol_m).sum())
         out["place_tolerance"] = f"{cfg.session.evaluation.place_tolerance_m:g} m between the frames' ground truths"
     else:
         return {"pr_auc": None, "place_tolerance": "no ground truth"}
     for r, c, d in zip(recs, correct, dist):
         r.correct, r.gt_distance_m = bool(c), float(d)
-    ev.pr = pr_curve(conf, correct, n_queries=frames)
+    # Recall over the query frames that have a true place (n_true), precision over the judged
+    # matches: a match of a frame with no true place is a wrong one.
     acc = np.array([r.accepted for r in recs])
+    cj, kj, aj = conf[judged], correct[judged], acc[judged]
+    ev.pr = pr_curve(cj, kj, n_queries=max(n_true, int(kj.sum())))
     out.update({
-        "pr_auc": auc_all_queries(conf, correct, n_queries=frames),
-        "place_recall_at_1": float(correct.sum() / frames),
+        "pr_auc": auc_all_queries(cj, kj, n_queries=max(n_true, int(kj.sum()))) if n_true else None,
+        "place_recall_at_1": float(kj.sum() / n_true) if n_true else None,
+        "place_queries_with_true_place": n_true,
+        "place_matches_judged": int(judged.sum()),
         "place_matches": int(len(recs)),
         "accepted_matches": int(acc.sum()),
-        "accepted_matches_precision": float(correct[acc].mean()) if acc.any() else None,
+        "accepted_matches_precision": float(kj[aj].mean()) if aj.any() else None,
         "verified_matches": int(sum(r.verified for r in recs)),
     })
     return out
@@ -190,7 +209,8 @@ def evaluate_session(query: str, query_ds, smap, cfg: EffectiveConfig, trace, fr
         ev.fused_err = np.linalg.norm(ev.fused[:, :3, 3] - ev.gt_map[:, :3, 3], axis=1)
         claimed = trace.claimed
         on = np.linalg.norm(trace.online[:, :3, 3] - ev.gt_map[:, :3, 3], axis=1)
-        m["ate_rmse_online_claimed_m"] = float(np.sqrt(np.mean(on[claimed] ** 2))) if claimed.any() else None
+        judged = claimed & np.isfinite(on)  # a claim without a pose or a frame without ground truth: no error
+        m["ate_rmse_online_claimed_m"] = float(np.sqrt(np.mean(on[judged] ** 2))) if judged.any() else None
         rl = evaluate_relocalization(trace.online, claimed, ev.gt_map, *reloc_radii(cfg.session.evaluation.place_tolerance_m))
         m.update(rl.to_json())
     else:

@@ -96,3 +96,19 @@ def test_bad_input_is_rejected():
         pr_curve(np.array([np.nan, 1.0]), np.array([True, False]))
     with pytest.raises(ValueError, match="entries"):
         pr_curve(np.ones(3), np.ones(2, bool))
+
+
+def test_queries_without_a_true_reference_leave_the_recall_and_stay_wrong_in_the_precision():
+    # Query 0 correct (conf 0.9); query 1 has no true reference (its match, conf 0.8, is wrong);
+    # query 2 wrong (conf 0.7) though it had a true reference.
+    correct = np.array([True, False, False])
+    conf = np.array([0.9, 0.8, 0.7])
+    has = np.array([True, False, True])
+    m = place_metrics(correct[:, None], conf, 3, has_truth=has)
+    assert m.recall_at_1 == pytest.approx(0.5) and m.queries_with_truth == 2
+    # Recall over 2: (0, 1) -> (0.5, 1) -> (0.5, 1/2) -> (0.5, 1/3): area 0.5
+    assert m.auc == pytest.approx(0.5)
+    old = place_metrics(correct[:, None], conf, 3)  # every query counted: recall 1/3
+    assert old.recall_at_1 == pytest.approx(1 / 3) and old.auc == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="without a true reference"):
+        place_metrics(np.array([[False], [True]]), np.ones(2), 3, has_truth=np.array([True, False]))

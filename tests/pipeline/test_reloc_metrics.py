@@ -43,3 +43,18 @@ def test_never_claimed():
     gt = _poses([0.0, 1.0, 2.0])
     m = evaluate_relocalization(np.full_like(gt, np.nan), np.zeros(3, bool), gt)
     assert m.reloc_recall == 0 and m.reloc_precision == 0 and m.time_to_first_reloc_frames is None
+
+
+def test_frames_without_ground_truth_are_not_judged_and_a_claim_without_a_pose_is_wrong():
+    gt = _poses([0.0, 1.0, 2.0, 3.0])
+    est = gt.copy()
+    gt[1:3] = np.nan  # an INS gap: frames 1 and 2 cannot be judged
+    m = evaluate_relocalization(est, np.ones(4, bool), gt)
+    # Before: recall 0.5 (the gap counted as two misses), precision 1.0 over 2 claims
+    assert m.reloc_recall == pytest.approx(1.0) and m.reloc_precision == pytest.approx(1.0)
+    assert m.claimed == 2 and m.to_json()["reloc_frames_with_ground_truth"] == 2
+    gt = _poses([0.0, 1.0, 2.0, 3.0])
+    est = gt.copy()
+    est[3] = np.nan  # claimed localized, but no pose reported: a wrong claim (it was dropped before)
+    m = evaluate_relocalization(est, np.ones(4, bool), gt)
+    assert m.claimed == 4 and m.reloc_precision == pytest.approx(3 / 4) and m.reloc_recall == pytest.approx(3 / 4)
