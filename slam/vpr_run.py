@@ -235,6 +235,8 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
                         "average_precision_convention": "sklearn average_precision_score over top-1 matches"})
         if truth.table is not None:  # the file decided, not a frame tolerance
             metrics.update(tolerance_frames=None, queries_without_truth=truth.table.queries_without_truth())
+        elif opts.max_distance_m is not None:  # metres decided, not frames
+            metrics.update(tolerance_frames=None, tolerance_m=float(opts.max_distance_m))
     else:
         metrics.update(frames=n_q, ground_truth_note=truth.note)
     metrics.update({

@@ -122,3 +122,13 @@ def test_vpr_odometry_map_runs_any_method_through_the_route_filter(tmp_path):
     assert m["route_filter"]["route_length_m"] > 10_000  # 300 Nordland frames, ~240 m apart
     assert m["recall_at_1"] >= raw.metrics["recall_at_1"] + 0.2
     assert m["auc"] > raw.metrics["auc"] + 0.2
+
+
+def test_vpr_max_distance_records_metres_and_recalls_over_the_queries_with_a_place(tmp_path):
+    res = run_vpr(_opts(tmp_path, method="single", ds=1, frames=150, plots=False, max_distance_m=100.0))
+    m = res.metrics
+    assert m["tolerance_frames"] is None and m["tolerance_m"] == 100.0  # metres decided, not frames
+    # One per-frame track for both seasons: every winter frame has its summer frame within 100 m
+    n_true = m["queries_with_truth"]
+    assert n_true == 150
+    assert m["recall_at_1"] == pytest.approx(m["correct"] / n_true)
