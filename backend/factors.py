@@ -70,15 +70,21 @@ def sigmas_information(rot_sigma: float, trans_sigma: float) -> np.ndarray:
     return np.diag([rot_sigma**-2] * 3 + [trans_sigma**-2] * 3)
 
 
-def gaussian(info: np.ndarray, weak_info: np.ndarray | None = None, what: str = "information"):
-    """Gaussian noise from a validated information matrix. A singular one (a degenerate direction)
-    gets ``weak_info`` added so the factor stays well posed without inventing confidence."""
-    import gtsam
-
+def effective_information(info: np.ndarray, weak_info: np.ndarray | None = None, what: str = "information") -> np.ndarray:
+    """The information a factor is built with: ``info`` validated, and where it is singular (a
+    degenerate direction) with ``weak_info`` added, so the factor stays well posed without
+    inventing confidence. The chi2 gate uses the same matrix (``gating.mahalanobis2``)."""
     info, ev = _validated(info, what)
     if weak_info is not None and ev[0] <= 1e-12 * max(ev[-1], 1e-300):
         info = info + weak_info
-    return gtsam.noiseModel.Gaussian.Information(info)
+    return info
+
+
+def gaussian(info: np.ndarray, weak_info: np.ndarray | None = None, what: str = "information"):
+    """Gaussian noise from a validated information matrix (``effective_information``)."""
+    import gtsam
+
+    return gtsam.noiseModel.Gaussian.Information(effective_information(info, weak_info, what))
 
 
 def robust(base, kernel: RobustKernel | str, param: float):

@@ -1,7 +1,10 @@
-"""g2o SE(3) pose graphs (VERTEX_SE3:QUAT / EDGE_SE3:QUAT) in and out, via gtsam.readG2o / writeG2o.
+"""g2o SE(3) pose graphs (VERTEX_SE3:QUAT / EDGE_SE3:QUAT) in via gtsam.readG2o, out by hand.
 
-gtsam converts g2o's (t, r) information order into its own (r, t) order on reading and back on
-writing, so ``G2oEdge.information`` is in this package's (rx, ry, rz, tx, ty, tz) order.
+gtsam converts g2o's (t, r) information order into its own (r, t) order on reading, so
+``G2oEdge.information`` is in this package's (rx, ry, rz, tx, ty, tz) order; the writer permutes it
+back. Written by hand because gtsam.writeG2o prints 6 significant digits: a vertex at 98765.4321 m
+came back 3.2 cm off, an information of 123456.789 as 123457. Here every number is written with
+17 significant digits (a float64 round trip is exact), in the lines writeG2o gives.
 """
 
 from __future__ import annotations
@@ -86,17 +89,40 @@ def to_gtsam(g: G2oGraph):
     return graph, values
 
 
+# g2o's (tx, ty, tz, rx, ry, rz) from this package's (rx, ry, rz, tx, ty, tz)
+_G2O_ORDER = np.array([3, 4, 5, 0, 1, 2])
+
+
+def _pose_fields(T: np.ndarray) -> list[float]:
+    """x y z qx qy qz qw of a pose (the quaternion with qw >= 0, as gtsam writes it)."""
+    q = F.to_pose3(T).rotation().toQuaternion()
+    xyzw = np.array([q.x(), q.y(), q.z(), q.w()])
+    if xyzw[3] < 0:
+        xyzw = -xyzw
+    return [*np.asarray(T, np.float64)[:3, 3], *xyzw]
+
+
+def g2o_text(g: G2oGraph) -> str:
+    """The g2o text of ``g``: VERTEX_SE3:QUAT lines in id order, then EDGE_SE3:QUAT lines with the
+    upper triangle of each information in g2o's (t, r) order; 17 significant digits."""
+    num = lambda vals: " ".join(f"{float(v):.17g}" for v in vals)  # noqa: E731
+    lines = [f"VERTEX_SE3:QUAT {int(v)} {num(_pose_fields(T))}" for v, T in zip(g.ids, g.poses)]
+    iu = np.triu_indices(6)
+    for e in g.edges:
+        info = F.check_information(e.information, f"g2o edge {e.i}-{e.j}")[np.ix_(_G2O_ORDER, _G2O_ORDER)]
+        lines.append(f"EDGE_SE3:QUAT {int(e.i)} {int(e.j)} {num(_pose_fields(e.T_i_j))} {num(info[iu])}")
+    return "\n".join(lines) + "\n"
+
+
 def write_g2o(path: Path | str, g: G2oGraph) -> Path:
     """Write ``g`` as a 3-D g2o file, atomically (temp file in the same folder, then os.replace)."""
-    import gtsam
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    graph, values = to_gtsam(g)
+    text = g2o_text(g)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        gtsam.writeG2o(graph, values, tmp)
+        Path(tmp).write_text(text)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

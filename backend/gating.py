@@ -21,12 +21,16 @@ def joint_covariance(isam, ki: int, kj: int) -> np.ndarray:
     return out
 
 
-def mahalanobis2(isam, ki: int, kj: int, T_i: np.ndarray, T_j: np.ndarray, c: PlaceConstraint) -> tuple[float, int]:
-    """Squared Mahalanobis distance of constraint ``c`` at the current poses, and its degrees of freedom."""
+def mahalanobis2(isam, ki: int, kj: int, T_i: np.ndarray, T_j: np.ndarray, c: PlaceConstraint,
+                 weak_info: np.ndarray | None = None) -> tuple[float, int]:
+    """Squared Mahalanobis distance of constraint ``c`` at the current poses, and its degrees of
+    freedom. The measurement's covariance is the one its factor gets (``weak_info`` added where
+    its information is singular): a direction the match does not measure is not gated as exact."""
     joint = joint_covariance(isam, ki, kj)
     if c.T_i_j is not None:
         r = F.between_residual(T_i, T_j, c.T_i_j)
-        S = F.relative_covariance(T_i, T_j, joint) + np.linalg.pinv(np.asarray(c.information, dtype=np.float64))
+        info = F.effective_information(np.asarray(c.information, dtype=np.float64), weak_info, "place constraint information")
+        S = F.relative_covariance(T_i, T_j, joint) + np.linalg.pinv(info)
         return float(r @ np.linalg.solve(S, r)), 6
     # position-only: r = t_j - t_i in the map frame, d r = [0, -R_i, 0, R_j] xi
     r = T_j[:3, 3] - T_i[:3, 3]
@@ -48,5 +52,5 @@ def passes_gate(graph, c: PlaceConstraint) -> bool:
         graph._flush()  # usually j is the frame just added: solve it first so it has a marginal
     if ki not in graph._in_isam or kj not in graph._in_isam:
         return True  # a node without any factor yet: nothing to gate against
-    d2, dof = mahalanobis2(graph._isam, ki, kj, graph.pose(c.i), graph.pose(c.j), c)
+    d2, dof = mahalanobis2(graph._isam, ki, kj, graph.pose(c.i), graph.pose(c.j), c, graph._weak_info)
     return d2 <= chi2.ppf(graph.params.gating_probability, dof)

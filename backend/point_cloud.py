@@ -132,7 +132,8 @@ def integrate_tsdf(
             grid.integrate(blocks, depth, color, intr, intr, ext, depth_scale, depth_max)
     try:
         pc = grid.extract_point_cloud(weight_threshold=weight_threshold)
-    except RuntimeError:  # open3d raises instead of returning an empty cloud
+    except RuntimeError as exc:  # open3d raises instead of returning an empty cloud
+        log.warning("TSDF fusion: no point cloud extracted (%s); the map cloud is empty", exc)
         return PointCloudData(np.zeros((0, 3)), None)
     pts = pc.point.positions.numpy().astype(np.float64)
     cols = pc.point.colors.numpy().astype(np.float64) if colors is not None and "colors" in pc.point else None

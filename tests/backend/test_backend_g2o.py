@@ -60,3 +60,21 @@ def test_parking_garage_loads_and_lm_reduces_error():
     assert stats.initial_error == pytest.approx(graph.error(values), rel=1e-6)  # same factors
     assert stats.final_error < 0.01 * stats.initial_error
     assert gtsam.Pose3.Logmap(gtsam.Pose3(pg.pose(NodeKey(0, 0)))).__abs__().max() < 1e-6  # gauge held
+
+
+def test_written_numbers_survive_at_survey_scale(tmp_path):
+    """UTM-sized coordinates and an information with many digits come back to float64 precision
+    (gtsam.writeG2o's 6 digits moved such a vertex 3.2 cm and rounded 123456.789 to 123457); the
+    file still reads with gtsam's own reader."""
+    from backend.g2o_io import G2oEdge, G2oGraph
+    from backend_synth import make_pose
+
+    T1 = make_pose([0.1, 0.2, 0.3], [451234.56789, 5412345.6789, 98.7654321])
+    info = np.diag([123456.789, 2.5e4, 3.3e4, 1.23456789e3, 400.0, 512.0])
+    info[0, 4] = info[4, 0] = 17.123456789  # a rotation-translation cross term
+    g = G2oGraph(np.array([0, 1]), np.stack([np.eye(4), T1]), [G2oEdge(0, 1, T1, info)])
+    back = read_g2o(write_g2o(tmp_path / "utm.g2o", g))
+    assert np.abs(back.poses[1][:3, 3] - T1[:3, 3]).max() < 1e-6
+    np.testing.assert_allclose(back.poses, g.poses, atol=1e-9)
+    np.testing.assert_allclose(back.edges[0].information, info, rtol=1e-12)
+    np.testing.assert_allclose(back.edges[0].T_i_j, T1, atol=1e-9)

@@ -114,6 +114,23 @@ def test_chi2_gating_rejects_far_match_and_keeps_true_one():
     assert g.update().rejected_constraints == 2
 
 
+def test_chi2_gate_treats_a_direction_the_match_does_not_measure_as_its_factor_does():
+    """A match with no information on z (singular): its factor gets the weak information there,
+    and so does the gate; with the pseudo-inverse's zero variance a 2 m offset in that very
+    direction read d2 = 400 (threshold 22.5) and the match was refused."""
+    g = PoseGraph(PoseGraphParams(place_gating="chi2"))
+    a, b = X(0), X(1)
+    g.add_prior(a, np.eye(4), np.eye(6), fixed=True)
+    g.add_odometry(a, b, make_pose(np.zeros(3), [1.0, 0, 0]), np.diag([1e4] * 3 + [1e2] * 3))
+    g.update()
+    info = np.diag([1e4, 1e4, 1e4, 1e2, 1e2, 0.0])  # [rot, trans]: nothing known about tz
+    assert g.add_place_constraint(PlaceConstraint(a, b, make_pose(np.zeros(3), [1.0, 0, 2.0]), info,
+                                                  kernel=RobustKernel.none))
+    # the same offset in a measured direction (ty) is still refused
+    assert not g.add_place_constraint(PlaceConstraint(a, b, make_pose(np.zeros(3), [1.0, 2.0, 0]), info,
+                                                      kernel=RobustKernel.none))
+
+
 def test_appearance_only_constraint_pulls_position_not_rotation():
     g = PoseGraph()
     g.add_prior(X(0), np.eye(4), np.eye(6), fixed=True)
