@@ -38,6 +38,13 @@ def transform_information(info: np.ndarray, T_new_old: np.ndarray) -> np.ndarray
     return Ai.T @ info @ Ai
 
 
+def left_to_right_information(info_left: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Information of T for a perturbation on the right (T exp(xi), this package's and GTSAM's
+    convention) from one on the left (exp(xi) T, e.g. Open3D's RGB-D odometry): xi_left =
+    Ad(T) xi_right, so I_right = Ad(T)^T I_left Ad(T)."""
+    return transform_information(info_left, inverse_pose(T))
+
+
 def rotation_angle_deg(T: np.ndarray) -> float:
     c = (np.trace(T[:3, :3]) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))

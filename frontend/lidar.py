@@ -66,6 +66,11 @@ class KissIcpOdometry:
                  point_sigma_m: float | None = None, information_scale: float = 5.0) -> None:
         if profile is not None and profile not in PROFILES:
             raise ValueError(f"kiss-icp: unknown profile {profile!r}; use {', '.join(PROFILES)}")
+        if deskew:
+            # Deskewing needs each point's time within the sweep; the sources give (N, 3) clouds
+            # only, and KISS-ICP normalises all-equal times to 0/0 = NaN and aborts the process.
+            raise ValueError("kiss-icp: deskew needs per-point timestamps, which this source does not receive "
+                             "(clouds are (N, 3)); leave deskew off")
         self.rig = rig
         self.profile = profile
         self.overrides = {k: v for k, v in dict(max_range=max_range, min_range=min_range, voxel_size=voxel_size,

@@ -26,6 +26,7 @@ import numpy as np
 
 from frontend.base import OdometryStep, StereoRig
 from frontend.features import to_grey
+from frontend.geometry_utils import left_to_right_information
 from frontend.stereo import split_params
 from frontend.tracking import PnpTracker
 
@@ -118,6 +119,10 @@ class RgbdOdometry(PnpTracker):
         if agree < self.p.min_inlier_ratio * valid_n:
             return None
         info6 = np.asarray(info, np.float64) / sigma_med**2 * self.dense_information_scale
+        # Open3D's information is for a perturbation on the left, in the previous camera's frame
+        # (exp(xi) T); every other source's (and GTSAM's) is on the right, in the current frame
+        # (T exp(xi)): xi_left = Ad(T) xi_right, so I_right = Ad(T)^T I_left Ad(T).
+        info6 = left_to_right_information(info6, T)
         return OdometryStep(T, info6, True, agree, False, f"dense RGB-D: {agree} of {seen} depth pixels agree")
 
     def _depth_agreement(self, T_prev_curr: np.ndarray, d0: np.ndarray, d1: np.ndarray,

@@ -43,8 +43,9 @@ def sparse_points(frame, rig, rng: np.random.Generator) -> np.ndarray:
     if frame.points is not None and len(frame.points):
         P = np.asarray(frame.points, dtype=np.float64)
     elif rig is not None and "depth" in frame.images:
-        d = np.asarray(frame.images["depth"], dtype=np.float64)
-        if d.dtype.kind != "f":
+        raw = np.asarray(frame.images["depth"])
+        d = raw.astype(np.float64)
+        if raw.dtype.kind != "f":  # integer depth (e.g. 16-bit millimetres): the rig's scale
             d = d / rig.depth_scale
         v, u = np.nonzero((d > 0) & np.isfinite(d) & (d < 60.0))
         if len(u):

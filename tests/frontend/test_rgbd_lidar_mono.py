@@ -165,3 +165,44 @@ def test_sevenscenes_states_its_depth_is_not_registered():
     from slam.datasets.registry import open_sequence
 
     assert not open_sequence(f"7scenes:{SEVEN}").rig.depth_registered
+
+
+def test_left_perturbation_information_becomes_the_right_one():
+    """Open3D's RGB-D information is for exp(xi) T; the sources report T exp(xi). Sampled: left
+    perturbations of a turned, moved T, read back on the right, have the converted covariance."""
+    import cv2
+
+    from frontend.geometry_utils import left_to_right_information
+
+    rng = np.random.default_rng(3)
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.array([0.1, 0.5, -0.2]))[0]
+    T[:3, 3] = [0.4, -0.2, 1.5]
+    A = rng.normal(size=(6, 6))
+    info_left = A @ A.T + np.eye(6) * 5.0
+    info_left *= 1e4  # small perturbations: first order holds
+    xs = rng.multivariate_normal(np.zeros(6), np.linalg.inv(info_left), size=4000)
+
+    def exp(xi):
+        E = np.eye(4)
+        E[:3, :3] = cv2.Rodrigues(xi[:3])[0]
+        E[:3, 3] = xi[3:]  # first order: the SE(3) exp's V ~ I for these sizes
+        return E
+
+    right = []
+    for xi in xs:
+        D = np.linalg.inv(T) @ exp(xi) @ T  # T exp(xi_right) = exp(xi_left) T
+        right.append(np.r_[cv2.Rodrigues(D[:3, :3])[0].ravel(), D[:3, 3]])
+    emp = np.cov(np.array(right).T)
+    model = np.linalg.inv(left_to_right_information(info_left, T))
+    assert np.abs(emp - model).max() < 0.1 * np.abs(model).max()
+    unconverted = np.linalg.inv(info_left)
+    assert np.abs(emp - unconverted).max() > 0.3 * np.abs(model).max()  # the left one is wrong here
+
+
+def test_kiss_icp_deskew_without_point_times_is_a_clear_error():
+    # KISS-ICP turned the all-zero point times into NaN and aborted the whole process (SOPHUS_ENSURE)
+    from frontend.lidar import KissIcpOdometry
+
+    with pytest.raises(ValueError, match="deskew needs per-point timestamps"):
+        KissIcpOdometry(deskew=True)
