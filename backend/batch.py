@@ -41,6 +41,9 @@ def run_batch(graph, method: str = "lm") -> BatchStats:
         opt = gtsam.LevenbergMarquardtOptimizer(robust_graph, values, lm)
         result = opt.optimize()
         iterations = int(opt.iterations())
+        if iterations >= graph.params.batch_max_iterations:
+            log.warning("batch lm: stopped at the iteration cap (%d) before converging (error %.4g); "
+                        "raise batch_max_iterations if the result looks unfinished", iterations, opt.error())
     else:
         # GNC needs the plain (non-robust) factors: it applies its own graduated TLS weights
         custom = [r.kind for r in recs if isinstance(r.plain, gtsam.CustomFactor)]

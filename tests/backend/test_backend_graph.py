@@ -49,6 +49,17 @@ def test_square_loop_converges_to_truth_from_perturbed_initial_values(solver):
     assert max_err(P, truth) < 1e-4
 
 
+def test_batch_lm_stopped_by_the_iteration_cap_says_so(caplog):
+    truth = square()
+    rng = np.random.default_rng(0)
+    initial = [truth[0]] + [noisy(T, rng, 0.05, 0.3) for T in truth[1:]]
+    g = build_chain(truth, true_odometry(truth), initial, params=PoseGraphParams(batch_max_iterations=1))
+    with caplog.at_level("WARNING", logger="backend.batch"):
+        stats = g.optimize_batch("lm")
+    assert stats.final_error > 1e-6  # one iteration from 0.3 m off: not there yet
+    assert any("iteration cap" in r.getMessage() for r in caplog.records)
+
+
 def test_loop_closure_halves_end_point_error_with_noisy_odometry():
     truth = square(per_side=10)
     n = len(truth)
