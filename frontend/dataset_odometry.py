@@ -1,7 +1,9 @@
 """Odometry shipped with a dataset (RobotCar vo/vo.csv, or any trajectory file), looked up by time.
 
 Constructed from arrays (``trajectory_timestamps`` (N,), ``trajectory_poses`` (N, 4, 4)
-T_world_body). Reading a file (``path=``, ``format=``) is done by the application
+T_world_sensor: poses of the left camera, the frame every source reports its steps in; the
+application turns steps into the body frame with the rig, so body poses given here would be
+turned twice; a loader converts its own, e.g. RobotCar's vo.csv). Reading a file (``path=``, ``format=``) is done by the application
 (slam.odometry_run, with slam.trajectory_io), since the frontend never imports slam.
 Information model: per step  sigma_t = trans_sigma_m + relative_sigma * |t|  and
 sigma_r = rot_sigma_deg, a calibrated constant for the provider (defaults: 2 cm + 1 %, 0.1 deg).

@@ -8,7 +8,8 @@ when the dataset has ground truth ``metrics.json`` and ``plots/``.
 Source-specific wiring (the frontend never sees a Dataset):
 - ``dataset``: fed with the dataset's own odometry (``vo_trajectory()``, e.g. RobotCar vo.csv)
   unless the params give ``trajectory_timestamps``/``trajectory_poses``, or ``path`` (+ ``format``
-  tum | kitti | euroc, default tum, and ``times`` for KITTI files) of a trajectory file.
+  tum | kitti | euroc, default tum, and ``times`` for KITTI files) of a trajectory file of the
+  left camera's poses (as KITTI's and TUM's ground truth are).
 - ``gps``: fed with ``dataset.gps_track()`` unless the params give ``track_timestamps``.
   ``mono`` with ``scale_from=gps`` gets the same track (its metric scale).
 - offline sources (``source.offline``, e.g. ``colmap``): every frame is passed to ``step`` (which
