@@ -32,6 +32,7 @@ from backend.errors import BackendError
 from backend.types import NodeKey
 from frontend.base import OdometryStep
 from loop_closure.base import PlaceMatch, QueryWindow
+from slam.geometry import inverse
 from slam.pipeline.adapters import planar_positions
 from slam.pipeline.dead_reckoning import DeadReckoning
 from slam.pipeline.metric_scale import OnlineScale
@@ -195,6 +196,12 @@ class Localizer:
             self.policy.stats.relocalizations += 1
             self.events.append(f"frame {k}: relocalized (session {self.track.session}, {how})")
             self.policy.reset()
+        if self.track.state is State.tracking:
+            # a fix of an anchored session holds its position in the map frame as an accepted match
+            # does: the distance and frames "without an accepted match" start again (else a session
+            # joined by GPS was lost in the same frame for the distance it travelled while lost,
+            # and one held by its GPS every loss.after_distance_m)
+            self.dist_since_accept, self.frames_since_accept = 0.0, 0
 
     def _window_positions(self, lo: int, k: int) -> np.ndarray | None:
         if not self.uses_positions:
@@ -204,10 +211,18 @@ class Localizer:
             return self.positions_abs[lo : k + 1].astype(np.float32)
         t = self.track
         poses = []
-        for i in range(lo, k + 1):
-            if t.state is State.tracking and t.in_session(i):
-                poses.append(t.predicted(i))
-            else:  # the odometry chain, turned by the latest rotation guess (only relative motion is used)
+        inside = [t.state is State.tracking and t.in_session(i) for i in range(lo, k + 1)]
+        if all(inside):
+            poses = [t.predicted(i) for i in range(lo, k + 1)]
+        elif inside[-1]:
+            # a window across the session's start (the first ds - 1 frames after a relocalization):
+            # the chain of all its frames carried into the map frame by the latest frame's estimate,
+            # one rigid motion for the whole window (map poses for some frames and the chain for the
+            # others put the jump between the two frames into the window's path)
+            T_map_chain = t.predicted(k) @ inverse(t.local[k])
+            poses = [T_map_chain @ t.local[i] for i in range(lo, k + 1)]
+        else:
+            for i in range(lo, k + 1):  # the odometry chain, turned by the latest rotation guess (only relative motion is used)
                 T = t.local[i].copy()
                 T[:3, :3] = self.R_guess @ T[:3, :3]
                 T[:3, 3] = self.R_guess @ T[:3, 3]
@@ -257,7 +272,8 @@ class Localizer:
         self.events.append(f"frame {k}: lost ({why})")
         self.losses += 1
         self.dist_since_accept = 0.0
-        self.odo_failures = 0
+        # odo_failures is kept: a gap's steps stay as unsure after the loss as its length says (it
+        # restarts at the next good step); reset here, the loss frame's step got the first guess's sigma
         # an estimate that self-consistent matches contradicted since the last accepted one is
         # suspect (scattered contradictions are aliasing: Nordland has them before every loss)
         keep = keep_estimate and self.s.loss.keep_estimate and self.policy.rejections == 0

@@ -64,7 +64,9 @@ MAP_STAGES: tuple[StageSpec, ...] = (
                             "slam.descriptor.params")),
     # scale 5, loops 3, graph 6: a scale-free (mono) chain is put in metres by the GPS first; loops 3:
     # a monocular map verifies by the essential matrix (no depth image)
-    StageSpec("scale", 5, (), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
+    # the GPS sigma sets the window a scale-free chain is scaled over (MapBuilder.metric), so the
+    # measured scale depends on it
+    StageSpec("scale", 5, ("slam.backend.gps_sigma_m",), ("frames",)),  # 2: + the gap errors; 3: + turn_deg; 4: over good steps only
     # loops v4: verification's detector lowers its threshold on views with too few keypoints
     StageSpec("loops", 4, ("session.mapping.loop_method", "session.mapping.loop_exclude_frames", "session.mapping.loop_min_score",
                            "session.verification.enabled", "session.relocalization.consistency_window", "slam.place_recognition.ds"), ("frames",)),

@@ -78,3 +78,94 @@ def test_localizer_fuses_and_relocalizes(p_wrong):
     assert m.reloc_recall > 0.9
     assert m.reloc_precision > 0.99
     assert loc.stats.losses == 0
+
+
+# --- found in a review of the loop (each failed before its fix) ---------------------------------
+
+INFO = np.diag([1e4] * 3 + [1e2] * 3)
+
+
+class _NoMatch:
+    name = "none"
+    ds = 5
+
+    def query(self, w):
+        return None
+
+
+def test_a_session_joined_and_held_by_its_gps_is_not_lost_for_want_of_matches():
+    """GPS from frame 100 on, no place match ever: one GPS join, then tracking. Before, the join
+    kept the distance travelled while lost (lost in the same frame), and a session held by its
+    fixes was lost again every loss.after_distance_m."""
+    from slam.datasets.base import GpsFix
+
+    gt = route(300, 3.0, turn_every=1000)
+    gps = {k: GpsFix(float(k), gt[k, :3, 3].copy(), np.full(3, 1.0)) for k in range(100, 300)}
+    loc = Localizer(load_session_config(None), gt, _NoMatch(), (0, 1), gps=gps)
+    for k in range(300):
+        odo = None if k == 0 else OdometryStep(inverse(gt[k - 1]) @ gt[k], INFO, True)
+        out = loc.step(k, float(k), odo, np.zeros(4, np.float32))
+    assert out.state is State.tracking and loc.losses == 0
+    assert [e for e in loc.events if "relocalized" in e] and not [e for e in loc.events if "lost" in e]
+
+
+def test_failed_steps_after_a_loss_stay_as_unsure_as_the_gap_is_long():
+    from slam.pipeline.settings import fallback_information
+
+    class Rec:  # the right place until frame 30, then nothing
+        name = "r"
+        ds = 5
+
+        def query(self, w):
+            k = w.query_idx
+            return PlaceMatch(k, k, 0.9) if k < 30 else None
+
+    ref = route(80, 3.0, turn_every=1000)
+    loc = Localizer(load_session_config(None), ref, Rec(), (0, 1))
+    n = loc.s.loss.after_odometry_failures
+    sig = {}
+    for k in range(60):
+        ok = not (35 <= k < 60)
+        odo = None if k == 0 else OdometryStep(inverse(ref[k - 1]) @ ref[k], INFO if ok else np.zeros((6, 6)), ok)
+        loc.step(k, float(k), odo, np.zeros(4, np.float32))
+        if k:
+            sig[k] = 1 / np.sqrt(loc._last_step[1][3, 3])
+    assert any("odometry failures in a row" in e for e in loc.events)
+    lost_at = 35 + n - 1
+    # the loss frame's step is the n-th failure in a row, the next the (n+1)-th (before: back to the 1st)
+    for j, k in enumerate((lost_at, lost_at + 1, lost_at + 2)):
+        want = 1 / np.sqrt(fallback_information(loc.s, n + j)[3, 3])
+        assert sig[k] == pytest.approx(want, rel=0.05), k
+
+
+def test_a_relative_position_window_across_the_sessions_start_keeps_the_paths_shape():
+    """A window that spans the relocalization: one rigid motion for all its frames (before, the
+    pre-session frames' chain beside the map poses put a ~580 m jump into the path)."""
+    from types import SimpleNamespace
+
+    from slam.datasets.base import GpsFix
+
+    class Rec:
+        name = "rec"
+        ds = 10
+        settings = SimpleNamespace(position_frame="relative")
+
+        def __init__(self):
+            self.w = {}
+
+        def query(self, w):
+            self.w[w.query_idx] = w.positions
+            return None
+
+    ref = route(300, 3.0, turn_every=1000)
+    gt = from_rotvec([0, 0, 0.5], [500.0, 200.0, 0]) @ ref  # the map is far from the chain's origin
+    gps = {k: GpsFix(float(k), gt[k, :3, 3].copy(), np.full(3, 1.0)) for k in range(100, 300)}
+    rec = Rec()
+    loc = Localizer(load_session_config(None), ref, rec, (0, 1), gps=gps)
+    for k in range(115):
+        odo = None if k == 0 else OdometryStep(inverse(gt[k - 1]) @ gt[k], INFO, True)
+        loc.step(k, float(k), odo, np.zeros(4, np.float32))
+    joined = int(next(e for e in loc.events if "relocalized" in e).split()[1].rstrip(":"))
+    for k in range(joined + 1, joined + 10):
+        steps = np.linalg.norm(np.diff(rec.w[k], axis=0), axis=1)
+        np.testing.assert_allclose(steps, 3.0, atol=0.05)

@@ -76,9 +76,12 @@ def test_known_dependencies(cfg):
     assert dependents(MAP_STAGES, "slam.odometry.params") == {n.name for n in MAP_STAGES}
     # what the map's pose graph reads (a comment once swallowed these declarations: a changed GPS
     # sigma reused the old graph)
-    for f in ("slam.backend.gps_sigma_m", "slam.backend.kernel", "session.loss.fallback_rot_sigma_rad",
+    for f in ("slam.backend.kernel", "session.loss.fallback_rot_sigma_rad",
               "session.loss.fallback_trans_sigma_m", "session.loss.fallback_gap_rot_rad"):
         assert dependents(MAP_STAGES, f) == {"graph", "training", "save"}, f
+    # the GPS sigma also sets the window a scale-free chain is put in metres over, which the scale
+    # stage measures (a review found the stale scale.json reused)
+    assert dependents(MAP_STAGES, "slam.backend.gps_sigma_m") == {"scale", "graph", "training", "save"}
     base = stage_fingerprints(MAP_STAGES, cfg, INPUTS)
     assert stage_fingerprints(MAP_STAGES, _with(cfg, "slam.backend.gps_sigma_m", 9.0), INPUTS)["graph"] != base["graph"]
     # a session-only setting (a gate of the localization loop) touches no map stage
