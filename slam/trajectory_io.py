@@ -99,6 +99,8 @@ def read_euroc(path: Path | str) -> Trajectory:
             vals = [float(p) for p in parts[:8]]
         except ValueError:
             raise FileFormatError(path, f"numbers in {_EUROC_HINT}", n, line) from None
+        if not np.all(np.isfinite(vals)):
+            raise FileFormatError(path, f"finite numbers in {_EUROC_HINT}", n, line)
         rows.append(vals)
     if not rows:
         raise FileFormatError(path, f"at least one row {_EUROC_HINT}, the file has none")

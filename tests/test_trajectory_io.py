@@ -68,6 +68,13 @@ def test_kitti_times_count_mismatch(tmp_path):
         read_kitti(tmp_path / "p.txt", tmp_path / "times.txt")
 
 
+def test_euroc_non_finite_row_names_the_file_and_line(tmp_path):
+    p = tmp_path / "gt.csv"
+    p.write_text("#timestamp,x,y,z,qw,qx,qy,qz\n1000000000,1,2,3,1,0,0,0\n2000000000,1,2,3,nan,nan,nan,nan\n")
+    with pytest.raises(FileFormatError, match=r"gt.csv:3: expected finite numbers"):  # scipy's zero-norm error before
+        read_euroc(p)
+
+
 def test_euroc_quaternion_is_w_first(tmp_path):
     p = tmp_path / "gt.csv"
     # 90 deg about z: w = x? no: q = (w=cos45, x=0, y=0, z=sin45)

@@ -95,8 +95,12 @@ def read_sensor_yaml(path: Path) -> EurocCamera:
                               got=f"{model} / {dist_model}")
     fu, fv, cu, cv = _numbers(path, data, "intrinsics", 4)
     w, h = _numbers(path, data, "resolution", 2)
-    d = np.asarray(data.get("distortion_coefficients", []), dtype=np.float64).reshape(-1)
-    if d.size not in (4, 5):
+    raw = data.get("distortion_coefficients", [])
+    try:
+        d = np.asarray(raw, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise FileFormatError(path, "'distortion_coefficients' as numbers [k1, k2, p1, p2]", got=str(raw)) from None
+    if d.size not in (4, 5) or not np.all(np.isfinite(d)):
         raise FileFormatError(path, "'distortion_coefficients' [k1, k2, p1, p2]", got=str(d.tolist()))
     T_BS = _numbers(path, data, "T_BS", 16).reshape(4, 4)
     K = np.array([[fu, 0, cu], [0, fv, cv], [0, 0, 1.0]])

@@ -93,7 +93,11 @@ def read_gps_log(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise FileFormatError(path, "a Nordland GPS log tid,lat,lon,speed,course,alt", got=str(exc)) from exc
     if header != "tid,lat,lon,speed,course,alt":
         raise FileFormatError(path, "header tid,lat,lon,speed,course,alt", 1, header)
-    a = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=np.float64)
+    try:
+        a = np.genfromtxt(path, delimiter=",", skip_header=1, dtype=np.float64)
+    except ValueError as exc:  # a row with another number of fields; numpy names the line
+        raise FileFormatError(path, "6 comma-separated columns tid,lat,lon,speed,course,alt on every row",
+                              got=str(exc).strip().splitlines()[-1]) from None
     if a.ndim != 2 or a.shape[1] != 6:
         raise FileFormatError(path, "6 comma-separated columns", got=f"shape {a.shape}")
     a = a[np.isfinite(a).all(axis=1)]

@@ -97,6 +97,13 @@ def test_bad_sensor_yaml(tmp_path):
     y.write_text(y.read_text().replace("intrinsics: [458.654, 457.296, 367.215, 248.375]", "intrinsics: [458.654]"))
     with pytest.raises(FileFormatError, match=r"cam0/sensor.yaml.*intrinsics"):
         open_euroc(root)
+    root = write_euroc(tmp_path / "t", n=2, blobs=False)
+    y = root / "mav0" / "cam0" / "sensor.yaml"
+    text = y.read_text()
+    start = text.index("distortion_coefficients:")
+    y.write_text(text[:start] + "distortion_coefficients: [a, b, c, d]\n")  # numpy's ValueError before
+    with pytest.raises(FileFormatError, match=r"cam0/sensor.yaml.*distortion_coefficients"):
+        open_euroc(root)
 
 
 def test_truncated_and_non_monotonic_csv(tmp_path):

@@ -95,6 +95,10 @@ def test_gps_log_parsing_drops_glitches_and_bad_rows(tmp_path):
     bad.write_text("time,lat\n1,2\n")
     with pytest.raises(FileFormatError):
         read_gps_log(bad)
+    short = tmp_path / "short.csv"  # a row of 5 fields: numpy's own ValueError before, naming no file
+    short.write_text("tid,lat,lon,speed,course,alt\n5380000,6343674,1040070,3000,0,1050\n5380100,1,2,3,4\n")
+    with pytest.raises(FileFormatError, match="short.csv.*6 comma-separated columns"):
+        read_gps_log(short)
 
 
 def test_enu_of_a_known_offset():
