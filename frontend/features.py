@@ -12,14 +12,15 @@ import numpy as np
 
 
 def to_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
-    """(H, W) uint8 grey from a grey, BGR or BGRA image (uint8, uint16 or float in [0, 1])."""
+    """(H, W) uint8 grey from a grey, RGB or RGBA image (uint8, uint16 or float in [0, 1]); RGB as
+    the descriptors and verification take them (the application's frames are RGB)."""
     import cv2
 
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
     if img.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        code = cv2.COLOR_RGBA2GRAY if img.shape[2] == 4 else cv2.COLOR_RGB2GRAY
         img = cv2.cvtColor(img, code)
     if img.ndim != 2:
         raise ValueError(f"{name}: expected an (H, W) or (H, W, 3) image, got shape {img.shape}")

@@ -1,6 +1,6 @@
 """RGB-D visual odometry: GFTT + KLT on the colour image, 3-D points from the depth image, PnP RANSAC.
 
-Images: ``rgb`` (BGR or grey uint8) and ``depth`` (float32 metres, 0 = invalid) registered to the
+Images: ``rgb`` (RGB or grey uint8) and ``depth`` (float32 metres, 0 = invalid) registered to the
 colour camera (rig.left). Depth noise model (structured light / ToF, Khoshelham & Elberink 2012):
 sigma_Z = depth_sigma_coeff * Z^2, which enters the PnP information (frontend.pnp).
 

@@ -57,7 +57,7 @@ class Rectifier:
 
 
 class StereoOdometry(PnpTracker):
-    """Stereo VO. Images ``left`` and ``right`` (grey uint8; BGR converted).
+    """Stereo VO. Images ``left`` and ``right`` (grey uint8; RGB converted).
 
     Params (keywords): the TrackingParams / FeatureParams fields (max_corners, quality,
     min_distance, klt_window, klt_levels, fb_threshold_px, fb_check, reproj_px, ransac_iterations,

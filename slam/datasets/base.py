@@ -26,7 +26,9 @@ class GpsFix:
 class Frame:
     """One time step of a traversal.
 
-    images: sensor name (``left``, ``right``, ``rgb``, ``depth``) -> array; depth is float32 metres.
+    images: sensor name (``left``, ``right``, ``rgb``, ``depth``) -> array: (H, W) uint8 grey or
+      (H, W, 3) uint8 **RGB** (every loader converts OpenCV's BGR: the descriptors, verification and
+      the viewer read RGB); depth is float32 metres.
     points: (N, 3) float64 cloud in the sensor (left camera unless said otherwise) frame.
     gt_pose: (4, 4) ground-truth pose of the reference (left) camera, T_world_leftcam, when known
       (``rig.T_body_left`` relates it to the vehicle body).

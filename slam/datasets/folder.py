@@ -8,7 +8,7 @@ Layout: image files (png / jpg) in DIR (or DIR/images/), taken in sorted name or
   around ``gps_origin``, default the first fix) or ``timestamp,x,y[,z]`` (metres, east/north/up);
   each fix is attached to the one image nearest in time (within half a frame period);
 - ``intrinsics.txt``: ``fx fy cx cy`` (then the rig is that pinhole camera; without it rig is None).
-Frames: ``rgb`` (H, W, 3) BGR uint8, or ``left`` (H, W) uint8 with ``grey=True``.
+Frames: ``rgb`` (H, W, 3) RGB uint8, or ``left`` (H, W) uint8 with ``grey=True``.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ P0 P1 P2 P3 Tr), ``times.txt`` (seconds; 10 Hz assumed when absent), ground trut
 ``poses/NN.txt`` or the benchmark's ``../../poses/NN.txt`` (12 numbers a row, T_world_cam0), and
 ``velodyne/NNNNNN.bin`` (float32 x y z reflectance).
 
-Frames: ``left``/``right`` are (H, W) uint8 grey (or (H, W, 3) BGR with ``colour=True``);
+Frames: ``left``/``right`` are (H, W) uint8 grey (or (H, W, 3) RGB with ``colour=True``);
 ``points`` is the (N, 3) float64 Velodyne cloud IN THE VELODYNE FRAME (x forward, y left, z up);
 ``dataset.T_cam_velo`` (4, 4) maps it into the left grey camera (cam0) frame. Ground truth is the
 pose of the rig's left camera: cam0, or cam2 (T_world_cam2 = T_world_cam0 @ T_cam0_cam2) for colour.

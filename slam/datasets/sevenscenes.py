@@ -6,7 +6,7 @@ millimetres, 65535 = invalid), ``frame-NNNNNN.pose.txt`` (4x4 camera-to-world), 
 the file is absent). Frames were recorded at 30 Hz: the timestamp is frame number / 30, taken from
 the file name, so a subsampled copy (every 2nd frame) keeps true times.
 
-Frames: ``rgb`` (480, 640, 3) BGR uint8, ``depth`` (480, 640) float32 metres, 0 = invalid.
+Frames: ``rgb`` (480, 640, 3) RGB uint8, ``depth`` (480, 640) float32 metres, 0 = invalid.
 Caveat: 7-Scenes' depth and colour cameras are NOT registered to each other (a few pixels apart);
 as the dataset's own tools and the shared data README do, both use the colour intrinsics, so depth
 is only approximately aligned with colour. Ground truth is the pose file (T_world_cam).

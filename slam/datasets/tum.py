@@ -5,7 +5,7 @@ A frame is a colour image and the depth image nearest in time (slam.geometry.ass
 are not frames (their number is logged). Ground truth is associated the same way (T_world_cam of the
 colour camera; frames without a pose within max_diff have none).
 
-Frames: ``rgb`` (480, 640, 3) BGR uint8 as recorded (fr1/fr2 are distorted: the rig's CameraModel
+Frames: ``rgb`` (480, 640, 3) RGB uint8 as recorded (fr1/fr2 are distorted: the rig's CameraModel
 carries the published distortion k1 k2 p1 p2 k3), ``depth`` (480, 640) float32 metres (png / 5000,
 0 = invalid); depth is registered to the colour camera by the dataset.
 Intrinsics: the published Freiburg 1/2/3 values, chosen from the sequence folder name

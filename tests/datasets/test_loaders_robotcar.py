@@ -62,8 +62,9 @@ def test_frames_rig_and_colours(trav, caplog):
     f = ds[1]
     left = f.images["left"]
     assert left.shape == (960, 1280, 3) and left.dtype == np.uint8
-    np.testing.assert_array_equal(left[100, 600], [0, 0, 200])
-    np.testing.assert_array_equal(f.images["right"][900, 600], [200, 0, 0])
+    # RGB, as every loader's colour frames: the top band is red, the bottom blue
+    np.testing.assert_array_equal(left[100, 600], [200, 0, 0])
+    np.testing.assert_array_equal(f.images["right"][900, 600], [0, 0, 200])
 
 
 def test_ins_ground_truth_with_euler_order(trav):
@@ -124,7 +125,7 @@ def test_lut_undistortion(tmp_path):
     assert ds.undistorted and ds.rig.rectified
     m = read_camera_model(models, "stereo_wide_left", (1280, 960), True)
     assert m.lut[0][5, 7] == 9.0 and m.lut[1][5, 7] == 5.0
-    assert ds[0].images["left"][160, 640, 2] == 200
+    assert ds[0].images["left"][160, 640, 0] == 200  # red (RGB) in the top band
     with pytest.raises(DatasetError, match="undistort=True"):
         open_robotcar(write_robotcar(tmp_path / "b", n=1, gps=False, vo=False), undistort=True)
 

@@ -28,8 +28,9 @@ class BadFrameError(DatasetError):
 
 
 def read_image(path: Path, mode: str = "unchanged") -> np.ndarray:
-    """Read one image with OpenCV. mode: ``grey`` (H, W) uint8, ``colour`` (H, W, 3) BGR uint8,
-    ``unchanged`` (as stored, e.g. uint16 depth). Raises BadFrameError naming the file."""
+    """Read one image with OpenCV. mode: ``grey`` (H, W) uint8, ``colour`` (H, W, 3) RGB uint8 (the
+    order of every colour image a Frame holds; OpenCV decodes BGR), ``unchanged`` (as stored, e.g.
+    uint16 depth). Raises BadFrameError naming the file."""
     import cv2
 
     flags = {"grey": cv2.IMREAD_GRAYSCALE, "colour": cv2.IMREAD_COLOR, "unchanged": cv2.IMREAD_UNCHANGED}[mode]
@@ -38,6 +39,8 @@ def read_image(path: Path, mode: str = "unchanged") -> np.ndarray:
     img = cv2.imread(str(path), flags)
     if img is None:
         raise BadFrameError(path, "cannot decode the image (corrupt, truncated or not an image)")
+    if mode == "colour":
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     return img
 
 

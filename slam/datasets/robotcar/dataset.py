@@ -164,7 +164,7 @@ class RobotCarDataset(FileDataset):
             lut = self.models[cam].lut
             if lut is not None:
                 bgr = cv2.remap(bgr, lut[0], lut[1], cv2.INTER_LINEAR)
-            out[cam] = bgr
+            out[cam] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)  # a Frame's colour images are RGB
         return out
 
     def _gps_of(self, rec: FrameRecord) -> GpsFix | None:

@@ -21,7 +21,7 @@ def _grey(img: np.ndarray) -> np.ndarray:
     import cv2
 
     if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     if img.dtype != np.uint8:
         img = np.clip(img / max(float(img.max()), 1e-9) * 255, 0, 255).astype(np.uint8)
     return img
