@@ -109,12 +109,48 @@ class DeltaDescriptors(StreamingRecognizer):
         self.block_rows = int(block_rows)
         self.pca = pca
         self._ref: np.ndarray | None = None
+        self._ref_live: np.ndarray | None = None
 
     def fit(self, descriptors: np.ndarray, positions: np.ndarray | None = None) -> None:
         """descriptors: (N, D) reference traversal, in order."""
         d = _as_2d(descriptors, "reference descriptors")
         # The delta is linear in the descriptor, so projecting first gives the projected delta.
-        self._ref = l2_normalize(delta_descriptors(self._fit_projection(d, self.pca), self.window, self.mode))
+        p = self._fit_projection(d, self.pca)
+        self._ref = l2_normalize(delta_descriptors(p, self.window, self.mode))
+        # A live query has no future frames: ``query`` compares causal deltas with causal ones
+        self._ref_live = self._ref if self.mode == "causal" else l2_normalize(delta_descriptors(p, self.window, "causal"))
+
+    @property
+    def live_frames(self) -> int:
+        """Frames a live window must hold (sessions give this many): the causal delta's L, and with
+        ``sequential`` the ds deltas' ds + L - 1."""
+        return self.ds + self.window - 1 if self.sequential and self.ds > 1 else self.window
+
+    def query(self, window):
+        """Match the newest frame of one live window (its frames end there). Causal deltas on both
+        sides whatever ``mode`` is: a centred delta of the newest frame needs L/2 - 1 future frames,
+        which a live window cannot have (zero-padded, it matched 2 % of the places a batch run
+        did). With ``sequential`` the window must hold the ds deltas' frames, ds + L - 1."""
+        from loop_closure.base import ranked_match
+
+        self._require_fit()
+        need = self.live_frames
+        frames = _as_2d(window.descriptors, "query descriptors")
+        if self.sequential and self.ds > 1 and len(frames) < need and window.query_idx + 1 >= need:
+            raise ValueError(f"delta (sequential): a live window needs {need} frames (ds + window - 1), "
+                             f"got {len(frames)}; use sequential: false in sessions")
+        q = l2_normalize(delta_descriptors(self._project_query(frames), self.window, "causal"))
+        ref = self._ref_live
+        if not self.sequential or self.ds == 1:
+            s = q[-1:] @ ref.T
+        else:
+            lo = len(q) - 1
+            cost = 1.0 - q @ ref.T
+            sums, terms = diagonal_sums(cost, 0, (lo, lo + 1), self.ds, np.arange(self.ds)[None, :])
+            s = -(sums / terms[:, None].astype(np.float32))
+            s[~np.isfinite(s)] = -2.0 * self.ds
+        top = collect_topk(iter([(0, s.astype(np.float32))]), 1, max(1, window.candidates))
+        return ranked_match(window, top.idx[-1], float(top.confidence[-1]))
 
     def _blocks(self, descriptors: np.ndarray):
         ref = self._require_fit()

@@ -60,7 +60,9 @@ def topk_rows(block: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     else:
         part = np.argpartition(-block, k - 1, axis=1)[:, :k]
     vals = np.take_along_axis(block, part, axis=1)
-    order = np.argsort(-vals, axis=1, kind="stable")
+    # best first, equal scores by the lower index (argmax's choice for k = 1: a tie, e.g. the all-zero
+    # scores of a black tunnel frame, names the same place whatever k is)
+    order = np.lexsort((part, -vals), axis=-1)
     return np.take_along_axis(part, order, axis=1).astype(np.int64), np.take_along_axis(vals, order, axis=1)
 
 

@@ -67,6 +67,8 @@ class Localizer:
         self.track = Track(cfg, map_poses, axes)
         self.rec = recognizer
         self.ds = int(getattr(recognizer, "ds", cfg.slam.place_recognition.ds))
+        # frames a live query of the recognizer needs (Delta's causal window, its sequence): at least ds
+        self.window_frames = max(self.ds, int(getattr(recognizer, "live_frames", self.ds)))
         self.positions_abs = positions_abs
         self.uses_positions = getattr(getattr(recognizer, "settings", None), "position_frame", None) is not None
         tr = self.s.tracking
@@ -234,7 +236,7 @@ class Localizer:
     def _window(self, k: int, descriptors: np.ndarray, positions: np.ndarray | None) -> QueryWindow:
         """Frame k's query window: descriptors (T, D) of its last frames, k's last (at most ds kept)."""
         v = self.s.relocalization.verify_candidates
-        return QueryWindow(np.asarray(descriptors, np.float32)[-self.ds:], positions, k,
+        return QueryWindow(np.asarray(descriptors, np.float32)[-self.window_frames:], positions, k,
                            CANDIDATE_POOL * v if v > 1 else 1, self.score_rows)
 
     def query_ahead(self, k: int, descriptors: np.ndarray) -> PlaceMatch | None:
@@ -244,7 +246,7 @@ class Localizer:
         return self.rec.query(self._window(k, descriptors, None))
 
     def _recognize(self, k: int, descriptor: np.ndarray) -> PlaceMatch | None:
-        lo = max(0, k - self.ds + 1)
+        lo = max(0, k - self.window_frames + 1)
         window = self._window(k, np.stack([*self.desc[lo:k], np.asarray(descriptor, np.float32)]),
                               self._window_positions(lo, k))
         with self.clock("recognizer"):
@@ -329,7 +331,7 @@ class SessionLoop:
         self._t0 = time.perf_counter()
         self._pool = ThreadPoolExecutor(1, "slam-recognizer") if parallel and not localizer.uses_positions else None
         self._loc_pool = ThreadPoolExecutor(1, "slam-localizer") if pipelined else None
-        self._history: list[np.ndarray] = []  # the last ds descriptors (the recognizer's window)
+        self._history: list[np.ndarray] = []  # the last window_frames descriptors (the recognizer's window)
         self._failed = False  # a frame's localizer step raised: the frames after it are not stepped
         self.overlapped = StageClock()  # the recognizer's own time in its thread
         self.stopped: dict | None = None  # {frame, error}: set by the caller when a step failed
@@ -358,7 +360,7 @@ class SessionLoop:
         k = self._submitted
         with self.clock("descriptor"):
             d = self.descriptor.compute(self.place_image(frame))
-        self._history = [*self._history, np.asarray(d, np.float32)][-self.loc.ds:]
+        self._history = [*self._history, np.asarray(d, np.float32)][-self.loc.window_frames:]
         # no position input: the recognizer runs beside the odometry (both release the GIL)
         job = self._pool.submit(self._query, k, np.stack(self._history)) if self._pool is not None else None
         with self.clock("odometry"):

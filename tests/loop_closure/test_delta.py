@@ -120,3 +120,29 @@ def test_pca_projection_and_reduced_matching(rng):
     full.fit(x), reduced.fit(x)
     query = x[::7] + 0.01 * rng.normal(size=x[::7].shape).astype(np.float32)
     np.testing.assert_array_equal(reduced.match_topk(query, k=1).idx, full.match_topk(query, k=1).idx)
+
+
+@pytest.mark.parametrize("mode", ["centred", "causal"])
+@pytest.mark.parametrize("sequential", [False, True])
+def test_live_query_matches_the_causal_batch(mode, sequential):
+    """A live window has no future frames: the centred mode's query used to zero-pad them (R@1 0.015
+    against 1.0 in batch), the sequential one to see only ds frames (0.12). Now the query is the
+    causal batch's top-1 on every frame whose window holds ``live_frames``."""
+    from loop_closure.base import QueryWindow
+
+    rng = np.random.default_rng(0)
+    ref = np.cumsum(rng.normal(size=(200, 64)), 0).astype(np.float32)
+    qry = (ref + 0.3 * rng.normal(size=ref.shape)).astype(np.float32)
+    rec = DeltaDescriptors(ds=10, mode=mode, sequential=sequential)
+    rec.fit(ref)
+    causal = DeltaDescriptors(ds=10, mode="causal", sequential=sequential)
+    causal.fit(ref)
+    batch = causal.match(qry).argmax(axis=1)
+    n = rec.live_frames
+    assert n == (19 if sequential else 10)
+    live = np.array([rec.query(QueryWindow(qry[max(0, k - n + 1):k + 1], None, k)).ref_idx for k in range(200)])
+    assert (live[n - 1:] == batch[n - 1:]).all()
+    assert (live == np.arange(200)).mean() > 0.95
+    if sequential:
+        with pytest.raises(ValueError, match="needs 19 frames"):
+            rec.query(QueryWindow(qry[90:100], None, 99))

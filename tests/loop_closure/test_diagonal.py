@@ -151,3 +151,15 @@ def test_slam_vpr_cli_runs_the_diagonal_method_on_the_generated_town(tmp_path):
     assert m["method"] == "diagonal" and m["ds"] == 3 and m["frames"] == 16 and m["positions"] == "none"
     assert 0.0 <= m["auc"] <= m["recall_at_1"] <= 1.0
     assert len((out / "matches.csv").read_text().splitlines()) == 1 + 16 * 5  # top 5 per query
+
+
+def test_topk_breaks_ties_by_the_lower_index_whatever_k():
+    """A row of equal best scores (a black tunnel frame scores 0 everywhere) names the same place
+    for k = 1 (argmax) and k > 1 (argpartition's order before): the lowest index first."""
+    from loop_closure.matching import topk_rows
+
+    row = np.zeros((1, 1000))
+    row[0, [700, 3, 500]] = 1.0
+    assert topk_rows(row, 1)[0].tolist() == [[3]]
+    assert topk_rows(row, 3)[0].tolist() == [[3, 500, 700]]
+    assert topk_rows(row, 5)[0][0, :3].tolist() == [3, 500, 700]
