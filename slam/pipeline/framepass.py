@@ -7,6 +7,7 @@ session reads each reference frame once for all three products.
 from __future__ import annotations
 
 import logging
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,7 +116,7 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
                 if progress is not None:
                     progress(stage, b, n)
                 continue
-            except (OSError, ValueError):
+            except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):  # a truncated chunk
                 log.warning("%s unreadable: recomputing", path)
         if odo is None:
             odo = OnlineOdometry(dataset, source, params, n)

@@ -188,8 +188,8 @@ def load_session_map(map_dir: Path, cfg: EffectiveConfig) -> SessionMap:
         raise MapError(f"{meta_path}: unreadable ({type(exc).__name__}: {exc}); rebuild the map with `slam map`") from None
     try:
         data = load_map(Path(map_dir) / STORE, cloud=False)  # the session reads no cloud (the viewer its own)
-    except MapFormatError as exc:
-        raise MapError(str(exc)) from None
+    except MapFormatError as exc:  # the save stage's product: redoing that stage rewrites it
+        raise MapError(f"{exc}; rebuild it: delete {Path(map_dir) / 'stages' / 'save.json'} and rerun") from None
     poses = np.asarray(data.poses, dtype=np.float64)
     D = np.asarray(data.descriptors, dtype=np.float32)
     from slam.pipeline.adapters import planar_positions

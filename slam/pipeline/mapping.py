@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -201,7 +202,7 @@ class MapBuilder:
                 chain, D = OdometryChain.load(paths[0]), np.load(paths[1])
                 self._p("map: odometry + descriptors", self.n, self.n)
                 return chain, D
-            except (ValueError, OSError, EOFError, KeyError) as exc:  # damaged since: redo the pass
+            except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # damaged since: redo the pass
                 log.warning("%s: a product of the frame pass is unreadable (%s): redoing the pass", self.dir, exc)
         c, d = self.cfg.slam.odometry, self.cfg.slam.descriptor
         # chunks of the pass are kept (per fingerprint) so an interrupted pass resumes
@@ -256,8 +257,12 @@ class MapBuilder:
         if self.stages.done("loops", self.fp["loops"]) and path.exists():
             import json
 
-            self._p("map: loop closures", 1, 1)
-            return json.loads(path.read_text())["loops"]
+            try:
+                loops = json.loads(path.read_text())["loops"]
+                self._p("map: loop closures", 1, 1)
+                return loops
+            except (ValueError, KeyError, TypeError, OSError) as exc:  # damaged since: search again
+                log.warning("%s unreadable (%s): searching the loop closures again", path, exc)
         from slam.odometry_run import MONOCULAR_SOURCES
 
         mono = self.cfg.slam.odometry.source in MONOCULAR_SOURCES  # one camera: no depth image (run.py)

@@ -343,3 +343,43 @@ def test_a_mono_query_localizes_in_the_stereo_survey_map_without_rebuilding_it(b
     assert (m["odometry"], m["map_odometry"]) == ("mono", "stereo")
     assert len(list((root / "results" / "maps" / "synthetic-day").iterdir())) == 1
     assert sorted(p.name for p in map_dir.glob("verification_features-*.npz")) == kept
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("targets,stage", [
+    (("odometry.npz",), "frames"),  # a BadZipFile traceback before
+    (("loops.json",), "loops"),  # a JSONDecodeError naming no file before
+])
+def test_a_truncated_stage_product_is_rebuilt(built, tmp_path, targets, stage):
+    root, _, map_dir = built
+    copy = _damaged_copy(tmp_path, map_dir)
+    for pattern in targets:
+        files = list(copy.glob(pattern))
+        assert files, pattern
+        for f in files:
+            f.write_bytes(f.read_bytes()[: max(1, f.stat().st_size // 3)])
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {tmp_path}}}\n" + OPTS)
+    assert main(["run", "--config", str(cfg), "--output", str(tmp_path / "run"), "--quiet"]) == 0
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    one = json.loads((root / "run1" / "metrics.json").read_text())
+    assert stage in m["map_stages_run"]
+    assert m["reloc_recall"] == pytest.approx(one["reloc_recall"], abs=1e-9)
+
+
+def test_a_truncated_chunk_of_an_interrupted_pass_is_recomputed(tmp_path, caplog):
+    """The chunks an interrupted frame pass keeps: a truncated one (a BadZipFile traceback before)
+    is computed again, to the same numbers."""
+    from slam.datasets import open_sequence
+    from slam.pipeline.framepass import CHUNK, run_frame_pass
+    from slam.pipeline.recognition import make_descriptor
+
+    ds = open_sequence("synthetic-day", width=128, height=96, frames=CHUNK + 8, lidar=False)
+    desc = make_descriptor("patchnorm")
+    first = run_frame_pass(ds, "stereo", {}, desc, tmp_path / "chunks", prefetch=0)
+    chunk = tmp_path / "chunks" / "chunk_00000000.npz"
+    chunk.write_bytes(chunk.read_bytes()[:200])
+    again = run_frame_pass(ds, "stereo", {}, desc, tmp_path / "chunks", prefetch=0)
+    assert "unreadable" in caplog.text and str(chunk) in caplog.text
+    np.testing.assert_array_equal(first.descriptors, again.descriptors)
+    np.testing.assert_allclose(first.chain.rel[: CHUNK], again.chain.rel[: CHUNK], atol=1e-9)
