@@ -132,3 +132,15 @@ def test_bad_source_and_missing_dataset_are_one_clear_line(tmp_path):
                                     "--output", str(tmp_path / "o")), "unknown odometry source 'nope'", "stereo")
     _assert_one_line_error(slam_cli("odometry", "--sequence", f"kitti:{tmp_path / 'nope'}", "--source", "stereo"),
                            "nope", "calib.txt", "cvlibs")
+
+
+def test_a_bad_method_or_source_of_a_session_is_one_line_before_any_map_folder(tmp_path):
+    """`slam run --place-recognition bogus` was a KeyError traceback at the training stage, after a
+    frame pass into a map folder named after it."""
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n")
+    _assert_one_line_error(slam_cli("run", "--config", str(cfg), "--place-recognition", "bogus"),
+                           "place_recognition.method 'bogus'", "deepseqslam")
+    _assert_one_line_error(slam_cli("run", "--config", str(cfg), "--odometry", "bogus"),
+                           "odometry.source 'bogus'", "stereo")
+    assert not (tmp_path / "results").exists()

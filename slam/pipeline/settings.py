@@ -300,7 +300,25 @@ def load_session_config(path: Path | str | None, overrides: dict[str, Any] | Non
     _check_moved(session, f"{where}.session")
     params = apply_overrides(SessionParams(), session, where=f"{where}.session")
     params.preset = preset_name
+    _check_names(cfg, params)
     return EffectiveConfig(cfg, params)
+
+
+def _check_names(cfg: SlamConfig, params: "SessionParams") -> None:
+    """The place-recognition method and the odometry source must be registered: said here, before
+    a map folder is named after them (a wrong method was a KeyError traceback at the training stage)."""
+    from frontend.registry import available_sources
+    from loop_closure.registry import recognizers
+    from slam.errors import ConfigError
+
+    method = cfg.place_recognition.method
+    if method not in recognizers():
+        raise ConfigError(f"place_recognition.method {method!r} (config or --place-recognition) is not a method; choose from "
+                          f"{', '.join(recognizers())}")
+    for what, src in (("odometry.source", cfg.odometry.source), ("session.mapping.odometry", params.mapping.odometry)):
+        if src is not None and src not in available_sources():
+            raise ConfigError(f"{what} {src!r} (config or command line) is not an odometry source; "
+                              f"choose from {', '.join(available_sources())}")
 
 
 __all__ = ["EffectiveConfig", "SessionParams", "MOVED_KEYS", "set_fields", "fallback_information", "load_session_config", "load_config"]
