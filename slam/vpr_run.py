@@ -82,6 +82,10 @@ class VprResult:
     correct: np.ndarray | None
 
 
+# what a run writes into its folder (a rerun into the same --output replaces them all)
+VPR_OUTPUTS = ("metrics.json", "matches.csv", "vpr_config.yaml", "pr_curve.png", "score_matrix.png")
+
+
 def build_recognizer(method: str, ds: int, position_frame: str | None, params: dict[str, Any]):
     """A PlaceRecognizer by name (loop_closure's registry). ``position_frame``: how a recognizer
     with a position input (DeepSeqSLAM) uses positions."""
@@ -251,11 +255,12 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     })
     if route is not None:
         metrics["route_filter"] = route
-    from slam.pipeline.outputs import safe_name  # the one folder-name rule of sessions, maps and runs
+    from slam.pipeline.outputs import clear_previous_run, safe_name  # the one folder-name rule of sessions, maps and runs
 
     out = Path(opts.output) if opts.output else Path("results") / safe_name(opts.query) / (
         f"vpr-{opts.method}-ds{ds}-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)
+    clear_previous_run(out, VPR_OUTPUTS)
     atomic_write_json(out / "metrics.json", metrics)
     atomic_write_text(out / "matches.csv", matches_csv(top, correct, opts.top_k))
     import yaml

@@ -27,12 +27,33 @@ def safe_name(spec: str) -> str:
     return s or "sequence"
 
 
+# What a session writes into its folder (files, and plots/ with its .png): a rerun into the same
+# ``--output`` replaces them all, so no file of the earlier run stays beside the new ones
+SESSION_OUTPUTS = ("config.yaml", "frames.csv", "map.json", "metrics.json", "place_matches.csv", "report.html",
+                   "trajectory.tum", "trajectory.kitti", "trajectory.kitti.times", "trajectory_odometry_only.tum",
+                   "trajectory_odometry_only.kitti", "trajectory_odometry_only.kitti.times", "plots/*.png")
+
+
+def clear_previous_run(out: Path, names: tuple[str, ...]) -> None:
+    """Remove the outputs (glob patterns ``names``) of an earlier run in ``out`` (one with a
+    metrics.json): a run that writes fewer of them (no ground truth, fewer frames) must not leave
+    the old ones beside its own. Only those names go; anything else in the folder stays."""
+    if not (out / "metrics.json").exists():
+        return
+    gone = [p for pat in names for p in out.glob(pat) if p.is_file()]
+    for p in gone:
+        p.unlink()
+    if gone:
+        log.info("%s: replaced the earlier run's %d output files", out, len(gone))
+
+
 def make_run_dir(root: Path | str, sequence: str, output: Path | str | None = None) -> Path:
     """``output`` if given, else ``root/<sequence>/<UTC timestamp>/`` with ``root/<sequence>/latest``
     pointing at it (the link is replaced atomically)."""
     if output is not None:
         out = Path(output)
         out.mkdir(parents=True, exist_ok=True)
+        clear_previous_run(out, SESSION_OUTPUTS)
         return out
     base = Path(root) / safe_name(sequence)
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())

@@ -132,3 +132,25 @@ def test_vpr_max_distance_records_metres_and_recalls_over_the_queries_with_a_pla
     n_true = m["queries_with_truth"]
     assert n_true == 150
     assert m["recall_at_1"] == pytest.approx(m["correct"] / n_true)
+
+
+def test_a_rerun_into_the_same_output_leaves_no_file_of_the_earlier_run(tmp_path):
+    """A run with truth wrote pr_curve.png; the same folder rerun without truth kept it beside
+    "ground_truth": "none". The earlier run's outputs go; other files in the folder stay."""
+    import cv2
+
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(8):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), rng.integers(0, 255, (32, 64), dtype=np.uint8))
+    out = tmp_path / "out"
+    kw = dict(reference=f"folder:{folder}", query=f"folder:{folder}", method="single", cache_dir="", output=str(out))
+    truth = tmp_path / "gt.csv"
+    truth.write_text("".join(f"{i},{i}\n" for i in range(8)))
+    run_vpr(VprOptions(ground_truth=str(truth), **kw))
+    assert (out / "pr_curve.png").exists()
+    (out / "notes.txt").write_text("mine")
+    run_vpr(VprOptions(**kw))
+    assert json.loads((out / "metrics.json").read_text())["ground_truth"] == "none"
+    assert not (out / "pr_curve.png").exists() and (out / "notes.txt").read_text() == "mine"
