@@ -45,6 +45,10 @@ class SessionResult:
     files: dict[str, Path] = field(default_factory=dict)
 
 
+# trace.stopped["error"] of a session stopped by Ctrl-C (its frames so far are still written)
+INTERRUPTED = "interrupted (Ctrl-C)"
+
+
 def reference_for(query: str, map_ref: str | None) -> str:
     """The map's reference traversal: ``--map``, else the registered default of the query."""
     if map_ref:
@@ -171,6 +175,12 @@ def localize(query_ds, smap, cfg: EffectiveConfig, descriptor, progress: Progres
                         break
                 else:
                     finish(0)
+            except KeyboardInterrupt:
+                # Ctrl-C: the frames already submitted are finished (a second Ctrl-C aborts), then
+                # evaluated and written as a stopped session; Session.write re-raises the interrupt
+                log.warning("interrupted: finishing the frames in flight, then writing the frames so far")
+                if finish(0):
+                    loop.stopped = {"frame": loop.k, "error": INTERRUPTED}
             finally:
                 loop.close()  # no work left in flight beyond the thread limits
     finally:
@@ -281,6 +291,10 @@ class Session:
         metrics["total_seconds"] = round(time.perf_counter() - self.t_start, 3)
         files["metrics.json"] = atomic_write_json(run_dir / "metrics.json", metrics)  # last, once
         if (stop := trace.stopped) is not None:
+            if stop["error"] == INTERRUPTED:
+                log.warning("interrupted: the %d frames before frame %d are evaluated and written to %s",
+                            self.frames, stop["frame"], run_dir)
+                raise KeyboardInterrupt
             raise SessionStoppedError(f"{self.query}: the session stopped at frame {stop['frame']} ({stop['error']}); "
                                       f"the {self.frames} frames before are evaluated and written to {run_dir} "
                                       "(metrics.json 'stopped')")

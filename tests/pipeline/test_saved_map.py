@@ -383,3 +383,25 @@ def test_a_truncated_chunk_of_an_interrupted_pass_is_recomputed(tmp_path, caplog
     assert "unreadable" in caplog.text and str(chunk) in caplog.text
     np.testing.assert_array_equal(first.descriptors, again.descriptors)
     np.testing.assert_allclose(first.chain.rel[: CHUNK], again.chain.rel[: CHUNK], atol=1e-9)
+
+
+@pytest.mark.timeout(600)
+def test_ctrl_c_while_localizing_writes_the_frames_so_far_and_exits_130(built, tmp_path, monkeypatch):
+    """Ctrl-C in the loop kept nothing before (exit 130, no output folder). Now the frames already
+    submitted finish, the session is evaluated and written with metrics.json "stopped", exit 130."""
+    from slam.pipeline import localization
+
+    root, cfg, _ = built
+    real = localization.SessionLoop.submit
+
+    def submit(self, frame):
+        if self._submitted == 25:
+            raise KeyboardInterrupt
+        return real(self, frame)
+
+    monkeypatch.setattr(localization.SessionLoop, "submit", submit)
+    out = tmp_path / "run"
+    assert main(["run", "--config", str(cfg), "--output", str(out), "--quiet"]) == 130
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["stopped"] == {"frame": 25, "error": "interrupted (Ctrl-C)"} and m["frames"] == 25
+    assert len((out / "trajectory.tum").read_text().splitlines()) > 0
