@@ -102,9 +102,25 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "config") 
             if not isinstance(value, dict):
                 raise ConfigError(f"{where}.{key}: expected a mapping")
             changes[key] = {**current, **value}
+        elif current is None and value is not None:
+            changes[key] = _coerce_declared(value, fields[key].type, f"{where}.{key}")
         else:
             changes[key] = _coerce(value, current, f"{where}.{key}")
     return dataclasses.replace(cfg, **changes)
+
+
+_DECLARED = {"int": 0, "float": 0.0, "bool": False, "str": ""}
+
+
+def _coerce_declared(value: Any, annotation: Any, where: str) -> Any:
+    """A field whose default is None: checked against its declared type (``float | None``: a
+    number), as a field with a value is against that value's type; other annotations pass as is
+    (a string like "abc" for ``level_sigma_deg`` was a TypeError deep in the backend)."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+    first = text.replace("Optional[", "").split("|")[0].split("[")[0].strip()
+    if first in _DECLARED:
+        return _coerce(value, _DECLARED[first], where)
+    return value
 
 
 def _coerce(value: Any, current: Any, where: str) -> Any:

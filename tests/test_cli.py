@@ -144,3 +144,15 @@ def test_a_bad_method_or_source_of_a_session_is_one_line_before_any_map_folder(t
     _assert_one_line_error(slam_cli("run", "--config", str(cfg), "--odometry", "bogus"),
                            "odometry.source 'bogus'", "stereo")
     assert not (tmp_path / "results").exists()
+
+
+def test_a_wrong_type_or_count_in_a_session_config_is_one_line(tmp_path):
+    # a string for a number whose default is None was a TypeError in the backend; 0 loop threads a
+    # RuntimeError after the map was built
+    for body, needle in (("backend: {level_sigma_deg: abc}", "level_sigma_deg: expected a number"),
+                         ("session: {loop_threads: 0}", "session.loop_threads"),
+                         ("session: {prefetch_frames: -3}", "session.prefetch_frames")):
+        cfg = tmp_path / "cfg.yaml"
+        cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n{body}\n")
+        _assert_one_line_error(slam_cli("run", "--config", str(cfg)), needle)
+    assert not (tmp_path / "results").exists()

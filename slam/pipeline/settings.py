@@ -305,8 +305,10 @@ def load_session_config(path: Path | str | None, overrides: dict[str, Any] | Non
 
 
 def _check_names(cfg: SlamConfig, params: "SessionParams") -> None:
-    """The place-recognition method and the odometry source must be registered: said here, before
-    a map folder is named after them (a wrong method was a KeyError traceback at the training stage)."""
+    """The place-recognition method and the odometry source must be registered, and the loop's
+    thread and prefetch counts valid: said here, before a map folder is named after them or built
+    (a wrong method was a KeyError traceback at the training stage, loop_threads 0 a RuntimeError
+    after the map)."""
     from frontend.registry import available_sources
     from loop_closure.registry import recognizers
     from slam.errors import ConfigError
@@ -315,6 +317,11 @@ def _check_names(cfg: SlamConfig, params: "SessionParams") -> None:
     if method not in recognizers():
         raise ConfigError(f"place_recognition.method {method!r} (config or --place-recognition) is not a method; choose from "
                           f"{', '.join(recognizers())}")
+    # counts the loop hands to thread pools: said here, not after the map is built
+    if params.loop_threads is not None and params.loop_threads < 1:
+        raise ConfigError(f"session.loop_threads: expected a number of threads >= 1 (or null), got {params.loop_threads}")
+    if params.prefetch_frames < 0:
+        raise ConfigError(f"session.prefetch_frames: expected a number of frames >= 0, got {params.prefetch_frames}")
     for what, src in (("odometry.source", cfg.odometry.source), ("session.mapping.odometry", params.mapping.odometry)):
         if src is not None and src not in available_sources():
             raise ConfigError(f"{what} {src!r} (config or command line) is not an odometry source; "
