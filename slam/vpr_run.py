@@ -196,6 +196,10 @@ def run_vpr(opts: VprOptions, progress: Callable[[str, int, int], None] | None =
     from loop_closure.registry import recognizer_info
 
     ds = opts.ds if recognizer_info(opts.method).sequence else 1
+    if opts.tolerance is not None and opts.tolerance < 0:
+        raise ConfigError(f"--tolerance: expected a number of frames >= 0, got {opts.tolerance}")
+    if opts.max_distance_m is not None and not opts.max_distance_m > 0:
+        raise ConfigError(f"--max-distance: expected metres > 0, got {opts.max_distance_m}")
     tol = tolerance_frames(ds) if opts.tolerance is None else int(opts.tolerance)
     truth = select_truth(ref, query, n_ref, n_q, opts.ground_truth, opts.tolerance, opts.max_distance_m)
 

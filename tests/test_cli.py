@@ -156,3 +156,17 @@ def test_a_wrong_type_or_count_in_a_session_config_is_one_line(tmp_path):
         cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n{body}\n")
         _assert_one_line_error(slam_cli("run", "--config", str(cfg)), needle)
     assert not (tmp_path / "results").exists()
+
+
+def test_numbers_that_must_be_positive_are_one_line(tmp_path):
+    # each was taken as is before (or rendered at the default size for width 0)
+    for body, needle in (("backend: {gps_sigma_m: -3}", "backend.gps_sigma_m"),
+                         ("training: {lr: -1}", "training.lr"),
+                         ("session: {dataset_options: {width: 0}}", "too small")):
+        cfg = tmp_path / "cfg.yaml"
+        cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n{body}\n")
+        _assert_one_line_error(slam_cli("run", "--config", str(cfg)), needle)
+    t = tmp_path / "t.tum"
+    t.write_text("0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 2 0 0 0 0 0 1\n")
+    _assert_one_line_error(slam_cli("eval-traj", str(t), str(t), "--max-diff", "-1"), "--max-diff")
+    _assert_one_line_error(slam_cli("eval-traj", str(t), str(t), "--est-times", str(t)), "--est-times is for KITTI")

@@ -37,6 +37,11 @@ def register(app: typer.Typer) -> None:
             al = Alignment(align)
         except ValueError as exc:
             raise ConfigError(f"{exc}; formats: tum, kitti, euroc; alignments: se3, sim3, none") from None
+        if not max_diff >= 0:
+            raise ConfigError(f"--max-diff: expected seconds >= 0, got {max_diff}")
+        for opt, times, f in (("--est-times", est_times, f_est), ("--gt-times", gt_times, f_gt)):
+            if times is not None and f is not TrajectoryFormat.kitti:
+                raise ConfigError(f"{opt} is for KITTI files (which carry no clock); this one is {f.value}")
         e = read_trajectory(est, f_est, est_times)
         g = read_trajectory(gt, f_gt, gt_times)
         # KITTI files without times files carry no clock: pair poses by index, as evo_ape kitti does.

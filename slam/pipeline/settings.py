@@ -317,6 +317,11 @@ def _check_names(cfg: SlamConfig, params: "SessionParams") -> None:
     if method not in recognizers():
         raise ConfigError(f"place_recognition.method {method!r} (config or --place-recognition) is not a method; choose from "
                           f"{', '.join(recognizers())}")
+    # numbers that must be positive: said here, not after (or never, when they were taken as is)
+    for what, value in (("backend.gps_sigma_m", cfg.backend.gps_sigma_m), ("training.lr", cfg.training.lr),
+                        ("training.batch_size", cfg.training.batch_size)):
+        if value is not None and not value > 0:
+            raise ConfigError(f"{what}: expected a number > 0, got {value}")
     # counts the loop hands to thread pools: said here, not after the map is built
     if params.loop_threads is not None and params.loop_threads < 1:
         raise ConfigError(f"session.loop_threads: expected a number of threads >= 1 (or null), got {params.loop_threads}")

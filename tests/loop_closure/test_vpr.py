@@ -154,3 +154,10 @@ def test_a_rerun_into_the_same_output_leaves_no_file_of_the_earlier_run(tmp_path
     run_vpr(VprOptions(**kw))
     assert json.loads((out / "metrics.json").read_text())["ground_truth"] == "none"
     assert not (out / "pr_curve.png").exists() and (out / "notes.txt").read_text() == "mine"
+
+
+def test_vpr_negative_tolerances_are_config_errors(tmp_path):
+    with pytest.raises(ConfigError, match="--tolerance"):
+        run_vpr(_opts(tmp_path, method="single", ds=1, frames=20, plots=False, tolerance=-1))
+    with pytest.raises(ConfigError, match="--max-distance"):
+        run_vpr(_opts(tmp_path, method="single", ds=1, frames=20, plots=False, max_distance_m=-5.0))

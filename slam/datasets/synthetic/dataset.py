@@ -186,5 +186,7 @@ def open_synthetic(path: Any = None, **options: Any) -> SyntheticDataset:
                            "frames, length, lidar")
     if isinstance(lidar, str):
         lidar = lidar.lower() not in ("0", "false", "no", "off")
-    return SyntheticDataset(condition, 0 if seed is None else seed, width or 512, height or 384, frames,
+    # 0 is a size (too small, said by the constructor), not "the default" (it rendered 512 x 384)
+    return SyntheticDataset(condition, 0 if seed is None else seed, 512 if width is None else width,
+                            384 if height is None else height, frames,
                             None if length is None else float(length), bool(lidar), name)
