@@ -57,8 +57,12 @@ def test_every_recognizer_ranks_the_candidates_a_window_asks_for(positions):
         assert one.alternatives == () and five.ref_idx == one.ref_idx, name
         ranked = (five.ref_idx, *five.alternatives)
         assert len(ranked) == 5 and len(set(ranked)) == 5, (name, ranked)
-        # the whole-traversal score row of frame 13 ranks them alike (SeqSLAM's live query is a
-        # causal search, its match a centred one: not the same row)
+        # the whole-traversal score row of frame 13 ranks them alike (SeqSLAM's and Delta's live
+        # queries are causal, their default match centred: for Delta the causal mode's row)
         if positions is None and name != "seqslam":
-            row = rec.match(q[:14])[13]
+            batch = rec
+            if name == "delta":
+                batch = create_recognizer(name, 4, mode="causal")
+                batch.fit(ref, None)
+            row = batch.match(q[:14])[13]
             assert np.all(np.diff(row[list(ranked)]) <= 1e-5), (name, row[list(ranked)])
