@@ -146,26 +146,24 @@ def test_a_bad_method_or_source_of_a_session_is_one_line_before_any_map_folder(t
     assert not (tmp_path / "results").exists()
 
 
-def test_a_wrong_type_or_count_in_a_session_config_is_one_line(tmp_path):
-    # a string for a number whose default is None was a TypeError in the backend; 0 loop threads a
-    # RuntimeError after the map was built
-    for body, needle in (("backend: {level_sigma_deg: abc}", "level_sigma_deg: expected a number"),
-                         ("session: {loop_threads: 0}", "session.loop_threads"),
-                         ("session: {prefetch_frames: -3}", "session.prefetch_frames")):
-        cfg = tmp_path / "cfg.yaml"
-        cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n{body}\n")
-        _assert_one_line_error(slam_cli("run", "--config", str(cfg)), needle)
+@pytest.mark.parametrize("body,needle", [
+    # a string for a number whose default is None was a TypeError in the backend
+    ("backend: {level_sigma_deg: abc}", "level_sigma_deg: expected a number"),
+    ("session: {loop_threads: 0}", "session.loop_threads"),  # a RuntimeError after the map was built
+    ("session: {prefetch_frames: -3}", "session.prefetch_frames"),
+    # taken as is before (or, for width 0, rendered at the default size)
+    ("backend: {gps_sigma_m: -3}", "backend.gps_sigma_m"),
+    ("training: {lr: -1}", "training.lr"),
+    ("session: {dataset_options: {width: 0}}", "too small"),
+])
+def test_a_bad_number_or_type_in_a_session_config_is_one_line_before_any_work(tmp_path, body, needle):
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n{body}\n")
+    _assert_one_line_error(slam_cli("run", "--config", str(cfg)), needle)
     assert not (tmp_path / "results").exists()
 
 
-def test_numbers_that_must_be_positive_are_one_line(tmp_path):
-    # each was taken as is before (or rendered at the default size for width 0)
-    for body, needle in (("backend: {gps_sigma_m: -3}", "backend.gps_sigma_m"),
-                         ("training: {lr: -1}", "training.lr"),
-                         ("session: {dataset_options: {width: 0}}", "too small")):
-        cfg = tmp_path / "cfg.yaml"
-        cfg.write_text(f"output: {{root: {tmp_path / 'results'}}}\n{body}\n")
-        _assert_one_line_error(slam_cli("run", "--config", str(cfg)), needle)
+def test_eval_traj_rejects_a_negative_max_diff_and_times_for_a_clocked_format(tmp_path):
     t = tmp_path / "t.tum"
     t.write_text("0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n2 2 0 0 0 0 0 1\n")
     _assert_one_line_error(slam_cli("eval-traj", str(t), str(t), "--max-diff", "-1"), "--max-diff")
