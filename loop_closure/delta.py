@@ -140,15 +140,7 @@ class DeltaDescriptors(StreamingRecognizer):
             raise ValueError(f"delta (sequential): a live window needs {need} frames (ds + window - 1), "
                              f"got {len(frames)}; use sequential: false in sessions")
         q = l2_normalize(delta_descriptors(self._project_query(frames), self.window, "causal"))
-        ref = self._ref_live
-        if not self.sequential or self.ds == 1:
-            s = q[-1:] @ ref.T
-        else:
-            lo = len(q) - 1
-            cost = 1.0 - q @ ref.T
-            sums, terms = diagonal_sums(cost, 0, (lo, lo + 1), self.ds, np.arange(self.ds)[None, :])
-            s = -(sums / terms[:, None].astype(np.float32))
-            s[~np.isfinite(s)] = -2.0 * self.ds
+        s = self._scores(q, self._ref_live, (len(q) - 1, len(q)))
         top = collect_topk(iter([(0, s.astype(np.float32))]), 1, max(1, window.candidates))
         return ranked_match(window, top.idx[-1], float(top.confidence[-1]))
 
@@ -159,18 +151,23 @@ class DeltaDescriptors(StreamingRecognizer):
         q = l2_normalize(delta_descriptors(q, self.window, self.mode))
         if q.shape[1] != ref.shape[1]:
             raise ValueError(f"query descriptors have dimension {q.shape[1]}, reference {ref.shape[1]}")
-        offsets = np.arange(self.ds)[None, :]
         for a, b in row_blocks(len(q), self.block_rows):
-            if not self.sequential or self.ds == 1:
-                yield a, q[a:b] @ ref.T
-                continue
-            lo = max(0, a - self.ds + 1)
-            cost = 1.0 - q[lo:b] @ ref.T  # cosine distance
-            sums, terms = diagonal_sums(cost, lo, (a, b), self.ds, offsets)
-            # Trajectories running off the reference start score worst, not -inf.
-            s = -(sums / terms[:, None].astype(np.float32))
-            s[~np.isfinite(s)] = -2.0 * self.ds
-            yield a, s
+            yield a, self._scores(q, ref, (a, b))
+
+    def _scores(self, q: np.ndarray, ref: np.ndarray, rows: tuple[int, int]) -> np.ndarray:
+        """Scores (b - a, N) of the unit delta rows ``q[a:b]`` against ``ref``: cosine similarity,
+        or with ``sequential`` minus the mean cosine distance along the ds-frame diagonal (the
+        batch blocks and the live query alike)."""
+        a, b = rows
+        if not self.sequential or self.ds == 1:
+            return q[a:b] @ ref.T
+        lo = max(0, a - self.ds + 1)
+        cost = 1.0 - q[lo:b] @ ref.T  # cosine distance
+        sums, terms = diagonal_sums(cost, lo, (a, b), self.ds, np.arange(self.ds)[None, :])
+        # Trajectories running off the reference start score worst, not -inf.
+        s = -(sums / terms[:, None].astype(np.float32))
+        s[~np.isfinite(s)] = -2.0 * self.ds
+        return s
 
     def score_blocks(self, descriptors: np.ndarray, positions: np.ndarray | None = None):
         """Yield (row_start, scores (B, N) float32) of the query traversal, a block of rows at
