@@ -43,10 +43,9 @@ class VprTruth:
         if self.table is not None:
             return self.table.hard.any(axis=1)
         if max_distance_m is not None and self.rxy is not None and self.qxy is not None:
-            from slam.evaluation.place import gt_index_from_positions
+            from slam.evaluation.place import nearest_within
 
-            near = gt_index_from_positions(self.qxy, self.rxy)
-            return np.linalg.norm(self.rxy[near] - self.qxy, axis=1) <= max_distance_m
+            return nearest_within(self.qxy, self.rxy, max_distance_m)[1]
         return np.asarray(self.gt_idx) >= 0
 
     def correct(self, ref_idx: np.ndarray, tolerance: int, max_distance_m: float | None) -> np.ndarray | None:

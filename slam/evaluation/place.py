@@ -78,6 +78,15 @@ def gt_index_from_positions(query_positions: np.ndarray, ref_positions: np.ndarr
     return nn.kneighbors(q, return_distance=False)[:, 0].astype(np.int64)
 
 
+def nearest_within(query_positions: np.ndarray, ref_positions: np.ndarray, tolerance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each query's nearest reference (``gt_index_from_positions``) and whether it lies within
+    ``tolerance_m``: (M,) int64, (M,) bool. A query without one has no true place to find (the
+    recall's denominator counts the others)."""
+    near = gt_index_from_positions(query_positions, ref_positions)
+    d = np.linalg.norm(np.asarray(ref_positions, np.float64)[near] - np.asarray(query_positions, np.float64), axis=1)
+    return near, d <= tolerance_m
+
+
 def correct_by_frames(ref_idx: np.ndarray, gt_idx: np.ndarray, tolerance: int) -> np.ndarray:
     """Matches within ``tolerance`` frames of the true reference index.
 

@@ -111,7 +111,7 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
         out["place_tolerance"] = f"+-{tol} frames (frame-aligned traversals)"
         dist = np.full(len(recs), np.nan)
     elif query_gt is not None and smap.gt_poses is not None:
-        from slam.evaluation.place import gt_index_from_positions
+        from slam.evaluation.place import nearest_within
 
         qpos = query_gt[qidx, :3, 3]
         rpos = smap.gt_poses[:, :3, 3]
@@ -127,12 +127,11 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
         ev.gt_ref_idx = np.full(frames, -1)
         n_true = 0
         if rok.any() and qok.any():
-            qp = query_gt[:frames][qok, :3, 3]
-            near = np.nonzero(rok)[0][gt_index_from_positions(qp, rpos[rok])]
-            ev.gt_ref_idx[qok] = near
+            near, within = nearest_within(query_gt[:frames][qok, :3, 3], rpos[rok], tol_m)
+            ev.gt_ref_idx[qok] = np.nonzero(rok)[0][near]
             # The recall counts the query frames that have a map place within the tolerance (the
             # VPR convention, Schubert et al. 2023: a query the map never saw has nothing to find).
-            n_true = int((np.linalg.norm(rpos[near] - qp, axis=1) <= tol_m).sum())
+            n_true = int(within.sum())
         out["place_tolerance"] = f"{cfg.session.evaluation.place_tolerance_m:g} m between the frames' ground truths"
     else:
         return {"pr_auc": None, "place_tolerance": "no ground truth"}
@@ -142,9 +141,10 @@ def _place_eval(query, reference, query_gt, smap, cfg, trace, frames, ev: Sessio
     # matches: a match of a frame with no true place is a wrong one.
     acc = np.array([r.accepted for r in recs])
     cj, kj, aj = conf[judged], correct[judged], acc[judged]
-    ev.pr = pr_curve(cj, kj, n_queries=max(n_true, int(kj.sum())))
+    n_recall = max(n_true, int(kj.sum()))  # a right match always has a true place: the guard keeps recall <= 1
+    ev.pr = pr_curve(cj, kj, n_queries=n_recall)
     out.update({
-        "pr_auc": auc_all_queries(cj, kj, n_queries=max(n_true, int(kj.sum()))) if n_true else None,
+        "pr_auc": auc_all_queries(cj, kj, n_queries=n_recall) if n_true else None,
         "place_recall_at_1": float(kj.sum() / n_true) if n_true else None,
         "place_queries_with_true_place": n_true,
         "place_matches_judged": int(judged.sum()),
