@@ -5,11 +5,17 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
 from slam.errors import FileFormatError
+
+
+# What np.load raises on a damaged .npz / .npy (truncated, garbage, a member missing): a product
+# that fails so is recomputed, not trusted
+NPZ_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile)
 
 
 def default_cache_dir() -> Path:

@@ -7,7 +7,6 @@ session reads each reference frame once for all three products.
 from __future__ import annotations
 
 import logging
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,7 +99,7 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
     every chunk would make resumed and uninterrupted passes identical, but a source's state is
     more than a few frames: on Nordland a GPS gap across a chunk start turned "resumed after a gap"
     (a failed step) into a fresh "first fix", and the session fell apart (> 24 tracking losses)."""
-    from slam.fileio import atomic_path
+    from slam.fileio import NPZ_READ_ERRORS, atomic_path
 
     n = len(dataset) if frames is None else min(frames, len(dataset))
     parts: list[dict] = []
@@ -116,7 +115,7 @@ def run_frame_pass(dataset: Dataset, source: str, params: dict, descriptor, chun
                 if progress is not None:
                     progress(stage, b, n)
                 continue
-            except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):  # a truncated chunk
+            except NPZ_READ_ERRORS:  # a truncated chunk
                 log.warning("%s unreadable: recomputing", path)
         if odo is None:
             odo = OnlineOdometry(dataset, source, params, n)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import time
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from frontend.base import information_from_sigmas
 from slam.datasets.base import Dataset
 from slam.datasets.registry import data_root as resolve_root, open_sequence
 from slam.errors import MapError
-from slam.fileio import atomic_path, atomic_write_json
+from slam.fileio import NPZ_READ_ERRORS, atomic_path, atomic_write_json
 from slam.pipeline.adapters import gps_by_frame, gps_measurement, planar_axes, planar_positions, rig_up
 from slam.pipeline.framepass import run_frame_pass
 from slam.pipeline.mapfile import COVARIANCES
@@ -202,7 +201,7 @@ class MapBuilder:
                 chain, D = OdometryChain.load(paths[0]), np.load(paths[1])
                 self._p("map: odometry + descriptors", self.n, self.n)
                 return chain, D
-            except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:  # damaged since: redo the pass
+            except NPZ_READ_ERRORS as exc:  # damaged since: redo the pass
                 log.warning("%s: a product of the frame pass is unreadable (%s): redoing the pass", self.dir, exc)
         c, d = self.cfg.slam.odometry, self.cfg.slam.descriptor
         # chunks of the pass are kept (per fingerprint) so an interrupted pass resumes
