@@ -52,6 +52,7 @@ class RelocMetrics:
     """Relocalization figures; ``to_json`` gives the public metrics.json keys."""
 
     frames: int
+    frames_with_ground_truth: int  # the recall's denominator
     claimed: int  # claimed frames that have ground truth (the precision's denominator)
     reloc_recall: float
     reloc_precision: float
@@ -60,7 +61,6 @@ class RelocMetrics:
     trans_errors_m: np.ndarray = field(repr=False)  # (N,) per-frame translation error (nan: no pose)
     rot_errors_deg: np.ndarray = field(repr=False)  # (N,) per-frame rotation error
     radii: list[RadiusResult] = field(default_factory=list)
-    frames_with_ground_truth: int = -1  # the recall's denominator (-1: not given, = frames)
 
     def to_json(self) -> dict:
         out: dict = {
@@ -69,7 +69,7 @@ class RelocMetrics:
             "time_to_first_reloc_frames": self.time_to_first_reloc_frames,
             "time_to_first_claim_frames": self.time_to_first_claim_frames,
             "reloc_claimed_frames": self.claimed,
-            "reloc_frames_with_ground_truth": self.frames_with_ground_truth if self.frames_with_ground_truth >= 0 else self.frames,
+            "reloc_frames_with_ground_truth": self.frames_with_ground_truth,
             "reloc_radius": f"{self.radii[0].trans_m:g} m / {self.radii[0].rot_deg:g} deg",
         }
         out["reloc_at_radius"] = {r.key: {k: v for k, v in asdict(r).items()} for r in self.radii}
@@ -128,6 +128,7 @@ def evaluate_relocalization(
     radii = [main] + [_radius(claimed, t, r, tm, rd, n) for tm, rd in other_radii if (tm, rd) != tuple(radius)]
     return RelocMetrics(
         frames=len(claimed),
+        frames_with_ground_truth=n,
         claimed=int(claimed.sum()),
         reloc_recall=main.recall,
         reloc_precision=main.precision,
@@ -136,5 +137,4 @@ def evaluate_relocalization(
         trans_errors_m=t,
         rot_errors_deg=r,
         radii=radii,
-        frames_with_ground_truth=n,
     )

@@ -300,11 +300,11 @@ def load_session_config(path: Path | str | None, overrides: dict[str, Any] | Non
     _check_moved(session, f"{where}.session")
     params = apply_overrides(SessionParams(), session, where=f"{where}.session")
     params.preset = preset_name
-    _check_names(cfg, params)
+    _check_session_config(cfg, params)
     return EffectiveConfig(cfg, params)
 
 
-def _check_names(cfg: SlamConfig, params: "SessionParams") -> None:
+def _check_session_config(cfg: SlamConfig, params: "SessionParams") -> None:
     """The place-recognition method and the odometry source must be registered, and the loop's
     thread and prefetch counts valid: said here, before a map folder is named after them or built
     (a wrong method was a KeyError traceback at the training stage, loop_threads 0 a RuntimeError
